@@ -1,0 +1,200 @@
+"""Assembles the closed-loop Diagram from a scenario.
+
+::
+
+    plant --body_poses--> sensor --observations--> controller --qdot--> integrator
+      ^                                ^   goal (constant) ^                  |
+      |                                +---- q <-----------+                  v
+      +---- InverseDynamicsController <---- desired state [q_d, qdot] <-------+
+
+    monitor <- body_poses, state, qdot, controller status   (ground truth only)
+
+The joint-velocity interface integrates the (zero-order-held) command at the
+plant step into a desired state tracked by Drake's InverseDynamicsController
+(gravity compensated). Loggers record the monitor's samples and the
+observations at the sensor rate.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.controllers import InverseDynamicsController
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    Demultiplexer,
+    DiscreteTimeIntegrator,
+    LogVectorOutput,
+    Multiplexer,
+)
+
+from projservo_drake.scenario import Scenario
+from projservo_drake.systems.controllers import ControllerSetup, make_controller
+from projservo_drake.systems.monitor import GroundTruthMonitor
+from projservo_drake.systems.sensors import IdealStereoSensor, capture
+from projservo_drake.observations import pack_observation
+from projservo_drake.world import World, build_world, solve_goal_configuration
+
+
+@dataclass
+class ClosedLoop:
+    """The built diagram and handles to its parts."""
+
+    diagram: Diagram
+    world: World
+    sensor: object
+    controller: object
+    monitor: object
+    integrator: object
+    monitor_log: object
+    observation_log: object
+    q_start: np.ndarray
+    q_goal: np.ndarray
+    X_WT_start: np.ndarray
+    X_WT_goal: np.ndarray
+    goal_observation: np.ndarray
+    visualizer: object = None
+
+
+def goal_images(scenario: Scenario, world: World, X_WT_goal) -> np.ndarray:
+    """The goal stereo observation: one capture of the markers at the goal."""
+    s = scenario.sensor
+    noise = s.noise_px if scenario.task.goal.noisy_goal_images else 0.0
+    rng = np.random.default_rng([s.seed, 2**31 - 1])
+    (uv1, v1), (uv2, v2) = capture(world.cameras, X_WT_goal, world.tool, noise, rng)
+    return pack_observation(uv1, uv2, v1, v2, 0.0)
+
+
+def build_closed_loop(scenario: Scenario, *, meshcat=None, projective_model=None) -> ClosedLoop:
+    """Builds the closed loop of ``scenario`` (raises ScenarioError on bad input)."""
+    builder = DiagramBuilder()
+    world = build_world(builder, scenario)
+    plant = world.plant
+    n = plant.num_positions()
+    q_start = np.radians(scenario.task.start_q_deg)
+    q_goal, X_WT_goal = solve_goal_configuration(scenario, q_start)
+    ctx = plant.CreateDefaultContext()
+    plant.SetPositions(ctx, q_start)
+    X_WT_start = plant.EvalBodyPoseInWorld(ctx, world.tool_body).GetAsMatrix4()
+
+    s = scenario.sensor
+    sensor = builder.AddSystem(
+        IdealStereoSensor(
+            cameras=world.cameras,
+            tool=world.tool,
+            tool_body_index=world.tool_body.index(),
+            rate_hz=s.rate_hz,
+            latency_frames=s.latency_frames,
+            noise_px=s.noise_px,
+            seed=s.seed,
+        )
+    )
+    sensor.set_name("stereo_sensor")
+    builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port(0))
+
+    goal_obs = goal_images(scenario, world, X_WT_goal)
+    goal_src = builder.AddSystem(ConstantVectorSource(goal_obs))
+    goal_src.set_name("goal_images")
+
+    setup = ControllerSetup(
+        n_markers=world.tool.n_markers,
+        rate_hz=s.rate_hz,
+        q_lower=world.q_lower,
+        q_upper=world.q_upper,
+        v_limit=world.v_limit,
+        on_face=world.tool.on_face,
+        cameras=world.cameras,
+        scenario=scenario,
+        projective_model=projective_model,
+    )
+    controller = builder.AddSystem(
+        make_controller(scenario.controller.name, setup=setup, config=scenario.controller)
+    )
+    controller.set_name(scenario.controller.name)
+    demux = builder.AddSystem(Demultiplexer([n, n]))
+    builder.Connect(plant.get_state_output_port(world.arm), demux.get_input_port(0))
+    builder.Connect(sensor.GetOutputPort("observations"), controller.GetInputPort("observations"))
+    builder.Connect(goal_src.get_output_port(), controller.GetInputPort("goal_observations"))
+    builder.Connect(demux.get_output_port(0), controller.GetInputPort("joint_positions"))
+
+    # Joint-velocity interface.
+    a = scenario.arm_interface
+    integrator = builder.AddSystem(DiscreteTimeIntegrator(n, scenario.plant_step_s))
+    integrator.set_name("velocity_integrator")
+    desired = builder.AddSystem(Multiplexer([n, n]))
+    idc = builder.AddSystem(
+        InverseDynamicsController(
+            plant, kp=np.full(n, a.kp), ki=np.full(n, a.ki), kd=np.full(n, a.kd),
+            has_reference_acceleration=False,
+        )
+    )
+    idc.set_name("inverse_dynamics")
+    qdot = controller.GetOutputPort("joint_velocity_command")
+    builder.Connect(qdot, integrator.get_input_port(0))
+    builder.Connect(integrator.get_output_port(0), desired.get_input_port(0))
+    builder.Connect(qdot, desired.get_input_port(1))
+    builder.Connect(desired.get_output_port(0), idc.get_input_port_desired_state())
+    builder.Connect(plant.get_state_output_port(world.arm), idc.get_input_port_estimated_state())
+    builder.Connect(idc.get_output_port_control(), plant.get_actuation_input_port(world.arm))
+
+    cv = scenario.convergence
+    monitor = builder.AddSystem(
+        GroundTruthMonitor(
+            cameras=world.cameras,
+            tool=world.tool,
+            tool_body_index=world.tool_body.index(),
+            X_WT_start=X_WT_start,
+            X_WT_goal=X_WT_goal,
+            period=1.0 / s.rate_hz,
+            image_tol_px=cv.image_tol_px,
+            marker_tol_m=cv.marker_tol_mm * 1e-3,
+            hold_s=cv.hold_s,
+            stop_when_converged=cv.stop_when_converged,
+        )
+    )
+    monitor.set_name("ground_truth_monitor")
+    builder.Connect(plant.get_body_poses_output_port(), monitor.GetInputPort("body_poses"))
+    builder.Connect(plant.get_state_output_port(world.arm), monitor.GetInputPort("state"))
+    builder.Connect(qdot, monitor.GetInputPort("command"))
+    builder.Connect(controller.GetOutputPort("status"), monitor.GetInputPort("controller_status"))
+    period = 1.0 / s.rate_hz
+    monitor_log = LogVectorOutput(monitor.get_output_port(0), builder, period)
+    monitor_log.set_name("monitor_log")
+    observation_log = LogVectorOutput(sensor.GetOutputPort("observations"), builder, period)
+    observation_log.set_name("observation_log")
+
+    visualizer = None
+    if meshcat is not None:
+        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
+
+        visualizer = MeshcatVisualizer.AddToBuilder(
+            builder, world.scene_graph, meshcat, MeshcatVisualizerParams(publish_period=1 / 30)
+        )
+    diagram = builder.Build()
+    diagram.set_name(f"projservo_{scenario.name}")
+    return ClosedLoop(
+        diagram=diagram,
+        world=world,
+        sensor=sensor,
+        controller=controller,
+        monitor=monitor,
+        integrator=integrator,
+        monitor_log=monitor_log,
+        observation_log=observation_log,
+        q_start=q_start,
+        q_goal=q_goal,
+        X_WT_start=X_WT_start,
+        X_WT_goal=X_WT_goal,
+        goal_observation=goal_obs,
+        visualizer=visualizer,
+    )
+
+
+def initialize_context(loop: ClosedLoop, context) -> None:
+    """Puts the arm at rest at the start configuration."""
+    plant = loop.world.plant
+    plant_ctx = plant.GetMyMutableContextFromRoot(context)
+    plant.SetPositions(plant_ctx, loop.q_start)
+    plant.SetVelocities(plant_ctx, np.zeros(plant.num_velocities()))
+    int_ctx = loop.integrator.GetMyMutableContextFromRoot(context)
+    loop.integrator.set_integral_value(int_ctx, loop.q_start)

@@ -1,0 +1,110 @@
+"""Euclidean pinhole cameras of the stereo rig (ground truth; pure numpy).
+
+Only the sensor blocks, the calibrated comparison laws and the ground-truth
+monitor may use these: the projective pipeline sees pixels alone.
+
+Frames: the rig frame R has its origin midway between the optical centres,
+z along the viewing direction (the rig's *roll axis*), x along the baseline
+(towards camera 2, the right one) and y = z x x (image "down"). Each camera's
+optical frame C follows the same convention (x right, y down, z forward) and is
+turned to look at the rig's target point (toe-in).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def look_at_rotation(eye, target, down_hint) -> np.ndarray:
+    """R_WC (3, 3) whose z axis points from ``eye`` to ``target``.
+
+    ``down_hint`` (3,) is the world direction the image y axis should follow.
+    """
+    z = np.asarray(target, float) - np.asarray(eye, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(np.asarray(down_hint, float), z)
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("look-at direction is parallel to the down hint")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.column_stack([x, y, z])
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """A calibrated pinhole camera.
+
+    K: (3, 3) intrinsics; R_WC: (3, 3) and p_WC: (3,) pose of the optical frame
+    in the world; width, height: image size in pixels.
+    """
+
+    K: np.ndarray
+    R_WC: np.ndarray
+    p_WC: np.ndarray
+    width: int
+    height: int
+
+    @property
+    def P(self) -> np.ndarray:
+        """(3, 4) projection matrix K [R_CW | -R_CW p_WC]."""
+        R_CW = self.R_WC.T
+        return self.K @ np.hstack([R_CW, (-R_CW @ self.p_WC)[:, None]])
+
+    @property
+    def X_WC(self) -> np.ndarray:
+        """(4, 4) homogeneous pose of the optical frame in the world."""
+        X = np.eye(4)
+        X[:3, :3] = self.R_WC
+        X[:3, 3] = self.p_WC
+        return X
+
+    def to_camera(self, p_W) -> np.ndarray:
+        """(3, N) points in the optical frame; ``p_W`` is (3, N)."""
+        return self.R_WC.T @ (np.asarray(p_W, float) - self.p_WC[:, None])
+
+    def project(self, p_W) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (2, N) and depths (N,) of world points ``p_W`` (3, N)."""
+        p_C = self.to_camera(p_W)
+        z = p_C[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = (self.K[:2, :2] @ (p_C[:2] / z)) + self.K[:2, 2:3]
+        return uv, z
+
+    def in_image(self, uv, depth) -> np.ndarray:
+        """(N,) bool: in front of the camera and inside the image bounds."""
+        u, v = uv
+        return (depth > 0) & (u >= 0) & (u <= self.width - 1) & (v >= 0) & (v <= self.height - 1)
+
+    def pixel_jacobian(self, p_W) -> np.ndarray:
+        """(N, 2, 3) derivative of the pixels with respect to world positions."""
+        p_C = self.to_camera(p_W)
+        x, y, z = p_C
+        f = np.array([self.K[0, 0], self.K[1, 1]])
+        n = p_C.shape[1]
+        J_C = np.zeros((n, 2, 3))
+        J_C[:, 0, 0] = f[0] / z
+        J_C[:, 0, 2] = -f[0] * x / z**2
+        J_C[:, 1, 1] = f[1] / z
+        J_C[:, 1, 2] = -f[1] * y / z**2
+        return J_C @ self.R_WC.T
+
+
+def make_rig(
+    *, position, look_at, baseline, focal_px, width, height, down=(0.0, 0.0, -1.0)
+) -> tuple[PinholeCamera, PinholeCamera, np.ndarray]:
+    """Two toed-in cameras and the rig frame.
+
+    Returns (camera 1 = left, camera 2 = right, X_WR (4, 4) rig frame).
+    """
+    position = np.asarray(position, float)
+    look_at = np.asarray(look_at, float)
+    R_WR = look_at_rotation(position, look_at, down)
+    K = np.array([[focal_px, 0, width / 2.0], [0, focal_px, height / 2.0], [0, 0, 1.0]])
+    cams = []
+    for side in (-0.5, 0.5):
+        eye = position + side * baseline * R_WR[:, 0]
+        cams.append(PinholeCamera(K, look_at_rotation(eye, look_at, down), eye, width, height))
+    X_WR = np.eye(4)
+    X_WR[:3, :3] = R_WR
+    X_WR[:3, 3] = position
+    return cams[0], cams[1], X_WR

@@ -1,0 +1,300 @@
+"""Scenario files: typed dataclasses, loading, overrides and validation.
+
+A scenario YAML describes one closed-loop experiment: models, stereo rig,
+sensor, task, controller, arm interface and timing. It is parsed with
+``pydrake.common.yaml.yaml_load_typed`` into :class:`Scenario`, so an unknown
+key or a wrong type is rejected; :func:`validate` then checks ranges and files.
+Every problem raises :class:`~projservo_drake.errors.ScenarioError` whose
+message starts with the dotted name of the field.
+"""
+
+import dataclasses
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from projservo_drake.errors import ScenarioError
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+PACKAGE_NAME = "projservo_models"
+
+
+@dataclass
+class ModelsConfig:
+    # The 6-dof arm (URDF or SDFormat); its base link is welded to the world.
+    arm: str = f"package://{PACKAGE_NAME}/arm/arm.urdf"
+    # Name of the arm's base link and of its flange frame.
+    arm_base: str = "base_link"
+    arm_flange: str = "flange"
+    # The tool welded to the flange: markers are frames `marker_K`, the face
+    # is the frame `face` (origin at its centre, z along the outward normal).
+    tool: str = f"package://{PACKAGE_NAME}/tool/tool.sdf"
+    tool_body: str = "tool"
+    # Number of tool markers that lie on the face (the first ones); the others
+    # stand off the face plane.
+    face_markers: int = 6
+    # Visual-only camera body drawn at each camera pose.
+    camera_body: str = f"package://{PACKAGE_NAME}/rig/camera.sdf"
+
+
+@dataclass
+class RigConfig:
+    # Midpoint of the two optical centres, world frame (m).
+    position: list[float] = field(default_factory=lambda: [1.45, 0.1, 0.95])
+    # Point both cameras look at (toe-in), world frame (m).
+    look_at: list[float] = field(default_factory=lambda: [0.68, 0.1, 0.7])
+    # Distance between the optical centres (m).
+    baseline: float = 0.3
+    # Focal length (pixels); the principal point is the image centre.
+    focal_px: float = 800.0
+    # Image size (pixels).
+    width: int = 640
+    height: int = 480
+
+
+@dataclass
+class SensorConfig:
+    # "ideal": projected marker centres. ("rendered" comes with rendering.)
+    kind: str = "ideal"
+    # Frame rate (Hz).
+    rate_hz: float = 25.0
+    # Frames between capture and delivery (>= 0).
+    latency_frames: int = 1
+    # Standard deviation of Gaussian pixel noise (px).
+    noise_px: float = 0.0
+    # Seed of the pixel noise.
+    seed: int = 0
+
+
+@dataclass
+class GoalConfig:
+    # Rotation of the tool about an axis through the face centre (deg).
+    angle_deg: float = 180.0
+    # Axis direction, expressed in `frame` ("rig": z is the rig's roll axis).
+    axis: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
+    # Translation of the face centre (m), expressed in `frame`.
+    translation: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # "rig" or "world".
+    frame: str = "rig"
+    # Whether the goal images carry the sensor's pixel noise.
+    noisy_goal_images: bool = True
+
+
+@dataclass
+class TaskConfig:
+    # Start joint configuration (deg).
+    start_q_deg: list[float] = field(default_factory=lambda: [10.0, 20.0, 80.0, 0.0, 30.0, 20.0])
+    goal: GoalConfig = field(default_factory=GoalConfig)
+
+
+@dataclass
+class ControllerConfig:
+    # Controller block by name (see `projservo_drake.systems.controllers`).
+    name: str = "stacked_pinv_calibrated"
+    # Gains by name; each block documents the ones it reads.
+    gains: dict[str, float] = field(default_factory=dict)
+    # Joint-speed limit (deg/s) applied by uniform scaling; 0 = the arm's own limits.
+    joint_speed_limit_deg_s: float = 0.0
+    # Computation delay after the frame is delivered (s).
+    delay_s: float = 0.001
+
+
+@dataclass
+class ArmInterfaceConfig:
+    # Inverse-dynamics tracking gains of the joint-velocity interface.
+    kp: float = 400.0
+    kd: float = 40.0
+    ki: float = 0.0
+
+
+@dataclass
+class ConvergenceConfig:
+    # Every marker within this many pixels of its goal, in both images.
+    image_tol_px: float = 1.0
+    # ... and within this distance in space (mm) ...
+    marker_tol_mm: float = 2.0
+    # ... held for this long (s).
+    hold_s: float = 1.0
+    # End the simulation once converged (saves time in sweeps).
+    stop_when_converged: bool = True
+
+
+@dataclass
+class Scenario:
+    # A short name, written to metrics.json.
+    name: str = "unnamed"
+    models: ModelsConfig = field(default_factory=ModelsConfig)
+    rig: RigConfig = field(default_factory=RigConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    arm_interface: ArmInterfaceConfig = field(default_factory=ArmInterfaceConfig)
+    convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
+    # Simulated duration (s).
+    duration_s: float = 20.0
+    # Plant (and velocity-interface) step (s).
+    plant_step_s: float = 0.001
+
+
+def _set_dotted(tree: dict, key: str, value) -> None:
+    parts = key.split(".")
+    node = tree
+    for i, p in enumerate(parts[:-1]):
+        child = node.get(p) if isinstance(node, dict) else None
+        if child is None:
+            child = {}
+            node[p] = child
+        if not isinstance(child, dict):
+            raise ScenarioError(f"{'.'.join(parts[: i + 1])}: is not a mapping, cannot set {key}")
+        node = child
+    node[parts[-1]] = value
+
+
+def _yaml_error_field(message: str) -> str:
+    m = re.search(r"key '([^']+)'", message) or re.search(r"'([A-Za-z_][\w.]*)'", message)
+    return m.group(1) if m else "scenario"
+
+
+def load_scenario(path=None, *, text: str | None = None, overrides=()) -> Scenario:
+    """Loads and validates a scenario.
+
+    path: a YAML file (or None to start from the defaults, or with ``text``).
+    overrides: ``"dotted.key=value"`` strings; the value is parsed as YAML.
+    """
+    from pydrake.common.yaml import yaml_load_typed
+
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ScenarioError(f"scenario: file not found: {path}")
+        text = path.read_text()
+    try:
+        tree = yaml.safe_load(text) if text else {}
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"scenario: not valid YAML: {str(e).splitlines()[0]}") from None
+    if tree is None:
+        tree = {}
+    if not isinstance(tree, dict):
+        raise ScenarioError("scenario: the top level must be a mapping")
+    for item in overrides:
+        if "=" not in item:
+            raise ScenarioError(f"--set {item}: expected dotted.key=value")
+        key, value = item.split("=", 1)
+        try:
+            parsed = yaml.safe_load(value)
+        except yaml.YAMLError:
+            parsed = value
+        _set_dotted(tree, key.strip(), parsed)
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=yaml.safe_dump(tree))
+    except RuntimeError as e:
+        msg = str(e).splitlines()[0]
+        raise ScenarioError(f"{_yaml_error_field(msg)}: {msg}") from None
+    validate(scenario)
+    return scenario
+
+
+def dump_scenario(scenario: Scenario) -> str:
+    """The resolved scenario as YAML (every field, defaults included)."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    return yaml_dump_typed(scenario)
+
+
+def resolve_model_path(uri: str) -> Path:
+    """Maps a ``package://projservo_models/...`` URI or a path to a file."""
+    prefix = f"package://{PACKAGE_NAME}/"
+    if uri.startswith(prefix):
+        path = MODELS_DIR / uri[len(prefix) :]
+    elif uri.startswith("package://"):
+        raise ValueError(f"unknown package in {uri} (only {PACKAGE_NAME} is available offline)")
+    else:
+        path = Path(uri)
+    if not path.is_file():
+        raise FileNotFoundError(str(path))
+    return path
+
+
+def _check(cond: bool, name: str, message: str) -> None:
+    if not cond:
+        raise ScenarioError(f"{name}: {message}")
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def validate(s: Scenario) -> None:
+    """Range, size and file checks; raises ScenarioError naming the field."""
+    from projservo_drake.systems.controllers import CONTROLLERS
+
+    for name in ("arm", "tool", "camera_body"):
+        uri = getattr(s.models, name)
+        try:
+            resolve_model_path(uri)
+        except (FileNotFoundError, ValueError) as e:
+            raise ScenarioError(f"models.{name}: model file not found: {e}") from None
+    _check(s.models.face_markers >= 3, "models.face_markers", "needs at least 3")
+    r = s.rig
+    _check(len(r.position) == 3 and all(map(_finite, r.position)), "rig.position", "needs 3 numbers")
+    _check(len(r.look_at) == 3 and all(map(_finite, r.look_at)), "rig.look_at", "needs 3 numbers")
+    _check(_finite(r.baseline) and r.baseline > 0, "rig.baseline", "must be > 0")
+    _check(_finite(r.focal_px) and r.focal_px > 0, "rig.focal_px", "must be > 0")
+    _check(r.width >= 16 and r.height >= 16, "rig.width", "image must be at least 16x16")
+    se = s.sensor
+    _check(se.kind in ("ideal",), "sensor.kind", f"unknown sensor '{se.kind}' (known: ideal)")
+    _check(_finite(se.rate_hz) and se.rate_hz > 0, "sensor.rate_hz", "must be > 0")
+    _check(se.latency_frames >= 0, "sensor.latency_frames", "must be >= 0")
+    _check(_finite(se.noise_px) and se.noise_px >= 0, "sensor.noise_px", "must be >= 0")
+    t = s.task
+    _check(len(t.start_q_deg) == 6, "task.start_q_deg", "needs 6 joint angles (deg)")
+    _check(all(map(_finite, t.start_q_deg)), "task.start_q_deg", "must be finite")
+    g = t.goal
+    _check(_finite(g.angle_deg), "task.goal.angle_deg", "must be finite")
+    _check(len(g.axis) == 3 and all(map(_finite, g.axis)), "task.goal.axis", "needs 3 numbers")
+    _check(
+        abs(g.angle_deg) < 1e-12 or math.hypot(*g.axis) > 1e-9, "task.goal.axis", "must be nonzero"
+    )
+    _check(len(g.translation) == 3, "task.goal.translation", "needs 3 numbers")
+    _check(g.frame in ("rig", "world"), "task.goal.frame", "must be 'rig' or 'world'")
+    c = s.controller
+    _check(
+        c.name in CONTROLLERS,
+        "controller.name",
+        f"unknown controller '{c.name}' (known: {', '.join(sorted(CONTROLLERS))})",
+    )
+    for k, v in c.gains.items():
+        _check(_finite(v) and v >= 0, f"controller.gains.{k}", "must be >= 0")
+    _check(
+        _finite(c.joint_speed_limit_deg_s) and c.joint_speed_limit_deg_s >= 0,
+        "controller.joint_speed_limit_deg_s",
+        "must be >= 0",
+    )
+    _check(
+        0 <= c.delay_s < 1.0 / se.rate_hz,
+        "controller.delay_s",
+        "must be in [0, one frame period)",
+    )
+    a = s.arm_interface
+    _check(a.kp > 0 and a.kd >= 0 and a.ki >= 0, "arm_interface.kp", "gains must be >= 0, kp > 0")
+    cv = s.convergence
+    _check(cv.image_tol_px > 0, "convergence.image_tol_px", "must be > 0")
+    _check(cv.marker_tol_mm > 0, "convergence.marker_tol_mm", "must be > 0")
+    _check(cv.hold_s >= 0, "convergence.hold_s", "must be >= 0")
+    _check(_finite(s.duration_s) and s.duration_s > 0, "duration_s", "must be > 0")
+    _check(
+        _finite(s.plant_step_s) and 0 < s.plant_step_s <= 0.01, "plant_step_s", "must be in (0, 0.01]"
+    )
+    _check(
+        s.plant_step_s < 1.0 / se.rate_hz, "plant_step_s", "must be shorter than a sensor frame"
+    )
+
+
+def replace(s: Scenario, **changes) -> Scenario:
+    """A copy with top-level fields replaced (dataclasses.replace, re-validated)."""
+    out = dataclasses.replace(s, **changes)
+    validate(out)
+    return out

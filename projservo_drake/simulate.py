@@ -1,0 +1,127 @@
+"""Runs one closed-loop simulation and writes its results folder.
+
+``results/`` layout: ``metrics.json`` (always, even when the run fails),
+``log.npz`` (time series: the monitor's columns and the observations) and
+``scenario.yaml`` (the resolved scenario).
+"""
+
+import json
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from projservo_drake.analysis.metrics import compute_metrics, empty_metrics
+from projservo_drake.scenario import Scenario, dump_scenario
+
+
+def _write_json(path: Path, data: dict) -> None:
+    path.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def run_scenario(
+    scenario: Scenario,
+    *,
+    out_dir=None,
+    meshcat=None,
+    html=None,
+    realtime_rate: float = 0.0,
+    progress: bool = False,
+) -> dict:
+    """Builds and simulates ``scenario``; returns the metrics dict.
+
+    Build errors (ScenarioError) propagate before anything is written. Once the
+    simulation has started, a failure still writes ``metrics.json`` with status
+    ``error`` and the logs up to that time, then re-raises.
+    """
+    from pydrake.systems.analysis import Simulator
+
+    from projservo_drake.diagram import build_closed_loop, initialize_context
+
+    out = Path(out_dir) if out_dir is not None else None
+    name = scenario.controller.name
+    if meshcat is None and html is not None:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+    loop = build_closed_loop(scenario, meshcat=meshcat)
+    diagram = loop.diagram
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    initialize_context(loop, context)
+    simulator.set_target_realtime_rate(realtime_rate)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "scenario.yaml").write_text(dump_scenario(scenario))
+        _write_json(out / "metrics.json", empty_metrics(scenario.name, name))
+    if loop.visualizer is not None and html is not None:
+        loop.visualizer.StartRecording()
+    failed = None
+    t_wall = time.perf_counter()
+    try:
+        simulator.Initialize()
+        _advance(simulator, scenario.duration_s, progress)
+    except Exception as e:  # keep the log, report, re-raise below
+        failed = e
+    wall = time.perf_counter() - t_wall
+    metrics = _collect(loop, context, scenario, wall, failed is not None, out)
+    if loop.visualizer is not None and html is not None:
+        loop.visualizer.StopRecording()
+        loop.visualizer.PublishRecording()
+        Path(html).write_text(meshcat.StaticHtml())
+    if failed is not None:
+        if out is not None:
+            (out / "error.txt").write_text("".join(traceback.format_exception(failed)))
+        raise failed
+    return metrics
+
+
+def _advance(simulator, duration: float, progress: bool) -> None:
+    if not progress:
+        simulator.AdvanceTo(duration)
+        return
+    from tqdm import tqdm
+
+    steps = max(1, int(duration))
+    with tqdm(total=steps, unit="sim s", leave=False) as bar:
+        for k in range(1, steps + 1):
+            status = simulator.AdvanceTo(duration * k / steps)
+            bar.update(1)
+            if status.reason() != status.ReturnReason.kReachedBoundaryTime:
+                break
+
+
+def _collect(loop, context, scenario, wall, failed, out) -> dict:
+    mon_log = loop.monitor_log.FindLog(context)
+    obs_log = loop.observation_log.FindLog(context)
+    t = mon_log.sample_times()
+    cols = loop.monitor.layout.split(mon_log.data())
+    cv = scenario.convergence
+    metrics = compute_metrics(
+        scenario_name=scenario.name,
+        controller=scenario.controller.name,
+        t=t,
+        columns=cols,
+        image_tol_px=cv.image_tol_px,
+        marker_tol_mm=cv.marker_tol_mm,
+        hold_s=cv.hold_s,
+        wall_time_s=wall,
+        q_lower=loop.world.q_lower,
+        q_upper=loop.world.q_upper,
+        failed=failed,
+    )
+    if out is not None:
+        np.savez_compressed(
+            out / "log.npz",
+            t=t,
+            observations=obs_log.data(),
+            observation_t=obs_log.sample_times(),
+            goal_observation=loop.goal_observation,
+            q_start=loop.q_start,
+            q_goal=loop.q_goal,
+            on_face=loop.world.tool.on_face,
+            **{f"monitor_{k}": v for k, v in cols.items()},
+        )
+        _write_json(out / "metrics.json", metrics)
+    return metrics

@@ -1,0 +1,1 @@
+"""Drake LeafSystems: sensors, controllers, monitor (wrapping the pure layers)."""

@@ -1,0 +1,164 @@
+"""Ground-truth monitor: the metrics of a run, from the true plant state.
+
+This block, alone with the sensor and the calibrated comparison laws, may read
+the plant's poses and the camera calibration. It never feeds the loop.
+"""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from projservo_drake.world import ToolGeometry, face_normal_and_centre, marker_positions
+
+
+class MonitorLayout:
+    """Named slices of the monitor's sample vector (N markers, n joints)."""
+
+    def __init__(self, n_markers: int, n_joints: int = 6):
+        sizes = [
+            ("marker_error_m", n_markers),
+            ("image_error_px", 2 * n_markers),  # camera 1 then camera 2
+            ("visibility_cosine", 2),
+            ("out_of_image", 2),  # markers outside each image (count)
+            ("nan_command", 1),
+            ("joint_speed", n_joints),
+            ("q", n_joints),
+            ("command", n_joints),
+            ("centre", 3),
+            ("centre_deviation_m", 1),
+            ("true_px", 4 * n_markers),  # u1, v1, u2, v2 (N each)
+            ("controller_status", 1),
+            ("controller_step_us", 1),
+        ]
+        self.slices = {}
+        k = 0
+        for name, n in sizes:
+            self.slices[name] = slice(k, k + n)
+            k += n
+        self.size = k
+        self.n_markers = n_markers
+
+    def split(self, data: np.ndarray) -> dict:
+        """Columns of a (size, T) log as a dict of (n, T) arrays."""
+        return {name: data[s] for name, s in self.slices.items()}
+
+
+def point_segment_distance(p, a, b) -> float:
+    d = b - a
+    L2 = float(d @ d)
+    s = 0.0 if L2 < 1e-12 else float(np.clip((p - a) @ d / L2, 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + s * d)))
+
+
+class GroundTruthMonitor(LeafSystem):
+    """Per-sample ground-truth errors and the convergence test.
+
+    Inputs: ``body_poses`` (plant), ``state`` (plant [q, v]),
+    ``command`` (joint velocity command, n), ``controller_status``
+    ([code, step_us]).
+    Output ``sample``: a vector laid out by :class:`MonitorLayout`.
+
+    Discrete state ``[hold_start, converged_at]`` (s, -1 when unset), updated
+    at ``period``: converged means every marker within ``image_tol_px`` of its
+    goal in both images and within ``marker_tol_m`` in space, held for
+    ``hold_s``. With ``stop_when_converged`` the update then ends the
+    simulation (EventStatus.ReachedTermination).
+    """
+
+    def __init__(
+        self,
+        *,
+        cameras,
+        tool: ToolGeometry,
+        tool_body_index,
+        X_WT_start,
+        X_WT_goal,
+        period: float,
+        image_tol_px: float,
+        marker_tol_m: float,
+        hold_s: float,
+        stop_when_converged: bool,
+        n_joints: int = 6,
+    ):
+        super().__init__()
+        self._cams = cameras
+        self._tool = tool
+        self._body_index = int(tool_body_index)
+        self._n = n_joints
+        self.layout = MonitorLayout(tool.n_markers, n_joints)
+        self._goal_p = marker_positions(X_WT_goal, tool)
+        self._goal_px = [cam.project(self._goal_p)[0] for cam in cameras]
+        self._c0 = face_normal_and_centre(X_WT_start, tool)[1]
+        self._c1 = face_normal_and_centre(X_WT_goal, tool)[1]
+        self._tol = (image_tol_px, marker_tol_m, hold_s)
+        self._stop = stop_when_converged
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", AbstractValue.Make([RigidTransform()])
+        )
+        self._state_in = self.DeclareVectorInputPort("state", 2 * n_joints)
+        self._cmd_in = self.DeclareVectorInputPort("command", n_joints)
+        self._status_in = self.DeclareVectorInputPort("controller_status", 2)
+        self.DeclareVectorOutputPort(
+            "sample", BasicVector(self.layout.size), self._calc_sample
+        )
+        self._conv = self.DeclareDiscreteState(np.array([-1.0, -1.0]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+
+    def _errors(self, X_WT):
+        p = marker_positions(X_WT, self._tool)
+        marker_err = np.linalg.norm(p - self._goal_p, axis=0)
+        px, img_err, out = [], [], []
+        for cam, goal_px in zip(self._cams, self._goal_px):
+            uv, depth = cam.project(p)
+            px.append(uv)
+            img_err.append(np.linalg.norm(uv - goal_px, axis=0))
+            out.append(np.count_nonzero(~cam.in_image(uv, depth)))
+        return p, marker_err, np.concatenate(img_err), px, out
+
+    def _calc_sample(self, context, output):
+        L = self.layout.slices
+        X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
+        x = self._state_in.Eval(context)
+        cmd = self._cmd_in.Eval(context)
+        status = self._status_in.Eval(context)
+        _, marker_err, img_err, px, out = self._errors(X_WT)
+        normal, centre = face_normal_and_centre(X_WT, self._tool)
+        vis = []
+        for cam in self._cams:
+            d = cam.p_WC - centre
+            vis.append(float(normal @ d / np.linalg.norm(d)))
+        y = np.zeros(self.layout.size)
+        y[L["marker_error_m"]] = marker_err
+        y[L["image_error_px"]] = np.nan_to_num(img_err, nan=1e6, posinf=1e6)
+        y[L["visibility_cosine"]] = vis
+        y[L["out_of_image"]] = out
+        y[L["nan_command"]] = float(not np.all(np.isfinite(cmd)))
+        y[L["joint_speed"]] = np.abs(x[self._n :])
+        y[L["q"]] = x[: self._n]
+        y[L["command"]] = np.nan_to_num(cmd)
+        y[L["centre"]] = centre
+        y[L["centre_deviation_m"]] = point_segment_distance(centre, self._c0, self._c1)
+        y[L["true_px"]] = np.nan_to_num(np.concatenate([px[0].ravel(), px[1].ravel()]), nan=-1e6)
+        y[L["controller_status"]] = status[0]
+        y[L["controller_step_us"]] = status[1]
+        output.SetFromVector(y)
+
+    def _update(self, context, discrete_state):
+        image_tol, marker_tol, hold = self._tol
+        X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
+        _, marker_err, img_err, _, _ = self._errors(X_WT)
+        hold_start, converged_at = context.get_discrete_state(self._conv).get_value()
+        t = context.get_time()
+        ok = bool(np.max(marker_err) <= marker_tol and np.max(img_err) <= image_tol)
+        if converged_at < 0:
+            if not ok:
+                hold_start = -1.0
+            elif hold_start < 0:
+                hold_start = t
+            if ok and t - hold_start >= hold - 1e-9:
+                converged_at = hold_start
+        discrete_state.get_mutable_vector(self._conv).set_value([hold_start, converged_at])
+        if self._stop and converged_at >= 0:
+            return EventStatus.ReachedTermination(self, "converged")
+        return EventStatus.Succeeded()

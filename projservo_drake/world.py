@@ -1,0 +1,250 @@
+"""The simulated world: arm, tool and rig models in a MultibodyPlant.
+
+Also the task geometry that only set-up and ground truth may use: marker
+positions on the tool, the face frame, the Euclidean cameras, and the goal
+configuration found with Drake's InverseKinematics.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.solvers import Solve
+
+from projservo_drake.errors import ScenarioError
+from projservo_drake.rig import PinholeCamera, make_rig
+from projservo_drake.scenario import MODELS_DIR, PACKAGE_NAME, Scenario
+
+
+@dataclass
+class ToolGeometry:
+    """Marker and face geometry in the tool body frame T (ground truth).
+
+    p_TM: (3, N) marker centres; on_face: (N,) bool; X_TF: (4, 4) face frame
+    (origin at the face centre, z the outward normal).
+    """
+
+    p_TM: np.ndarray
+    on_face: np.ndarray
+    X_TF: np.ndarray
+
+    @property
+    def n_markers(self) -> int:
+        return self.p_TM.shape[1]
+
+
+@dataclass
+class World:
+    """Handles into a finalized plant built from a scenario."""
+
+    plant: MultibodyPlant
+    scene_graph: object
+    arm: object  # ModelInstanceIndex
+    tool_body: object  # RigidBody
+    tool: ToolGeometry
+    cameras: tuple[PinholeCamera, PinholeCamera]
+    X_WR: np.ndarray  # rig frame
+    q_lower: np.ndarray
+    q_upper: np.ndarray
+    v_limit: np.ndarray
+
+
+def make_parser(plant, scene_graph=None) -> Parser:
+    parser = Parser(plant, scene_graph) if scene_graph is not None else Parser(plant)
+    parser.package_map().Add(PACKAGE_NAME, str(MODELS_DIR))
+    return parser
+
+
+def cameras_of(scenario: Scenario):
+    r = scenario.rig
+    return make_rig(
+        position=r.position,
+        look_at=r.look_at,
+        baseline=r.baseline,
+        focal_px=r.focal_px,
+        width=r.width,
+        height=r.height,
+    )
+
+
+def _add_models(plant, scene_graph, scenario: Scenario, *, with_rig: bool):
+    m = scenario.models
+    parser = make_parser(plant, scene_graph)
+    try:
+        (arm,) = parser.AddModels(url=m.arm) if "://" in m.arm else parser.AddModels(m.arm)
+        (tool,) = parser.AddModels(url=m.tool) if "://" in m.tool else parser.AddModels(m.tool)
+    except RuntimeError as e:
+        raise ScenarioError(f"models: could not parse a model: {str(e).splitlines()[0]}") from None
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(m.arm_base, arm))
+    tool_body = plant.GetBodyByName(m.tool_body, tool)
+    plant.WeldFrames(plant.GetFrameByName(m.arm_flange, arm), tool_body.body_frame())
+    cam1, cam2, X_WR = cameras_of(scenario)
+    if with_rig:
+        for k, cam in enumerate((cam1, cam2)):
+            p = Parser(plant, scene_graph, f"camera{k + 1}")
+            p.package_map().Add(PACKAGE_NAME, str(MODELS_DIR))
+            (inst,) = p.AddModels(url=m.camera_body)
+            body = plant.GetBodyByName("body", inst)
+            plant.WeldFrames(
+                plant.world_frame(),
+                body.body_frame(),
+                RigidTransform(RotationMatrix(cam.R_WC), cam.p_WC),
+            )
+    return arm, tool, tool_body, (cam1, cam2), X_WR
+
+
+def _tool_geometry(plant, tool_instance, tool_body, n_face: int) -> ToolGeometry:
+    context = plant.CreateDefaultContext()
+    frame_T = tool_body.body_frame()
+    points = []
+    k = 0
+    while plant.HasFrameNamed(f"marker_{k}", tool_instance):
+        f = plant.GetFrameByName(f"marker_{k}", tool_instance)
+        points.append(f.CalcPose(context, frame_T).translation())
+        k += 1
+    if k < 7:
+        raise ScenarioError(f"models.tool: needs at least 7 marker frames marker_K, found {k}")
+    if not plant.HasFrameNamed("face", tool_instance):
+        raise ScenarioError("models.tool: has no frame named 'face'")
+    X_TF = plant.GetFrameByName("face", tool_instance).CalcPose(context, frame_T).GetAsMatrix4()
+    on_face = np.arange(k) < n_face
+    return ToolGeometry(np.array(points).T, on_face, X_TF)
+
+
+def _exclude_self_collisions(plant, scene_graph) -> None:
+    """The arm does not touch anything: filter all collision pairs.
+
+    Collision geometry stays in the model (for users who add obstacles), but
+    computing contact between neighbouring links would only cost time.
+    """
+    from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+    from pydrake.multibody.tree import BodyIndex
+
+    bodies = [plant.get_body(BodyIndex(i)) for i in range(plant.num_bodies())]
+    ids = [g for b in bodies for g in plant.GetCollisionGeometriesForBody(b)]
+    if ids:
+        scene_graph.collision_filter_manager().Apply(
+            CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids))
+        )
+
+
+def build_world(builder, scenario: Scenario, *, with_rig: bool = True) -> World:
+    """Adds the plant (discrete, ``plant_step_s``) and models to ``builder``."""
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=scenario.plant_step_s)
+    arm, tool, tool_body, cams, X_WR = _add_models(plant, scene_graph, scenario, with_rig=with_rig)
+    plant.Finalize()
+    _exclude_self_collisions(plant, scene_graph)
+    if plant.num_positions() != 6:
+        raise ScenarioError(f"models.arm: expected 6 joints, found {plant.num_positions()}")
+    geom = _tool_geometry(plant, tool, tool_body, scenario.models.face_markers)
+    return World(
+        plant=plant,
+        scene_graph=scene_graph,
+        arm=arm,
+        tool_body=tool_body,
+        tool=geom,
+        cameras=cams,
+        X_WR=X_WR,
+        q_lower=plant.GetPositionLowerLimits(),
+        q_upper=plant.GetPositionUpperLimits(),
+        v_limit=plant.GetVelocityUpperLimits(),
+    )
+
+
+def kinematic_plant(scenario: Scenario):
+    """A plant with only the arm and tool (no scene graph), for kinematics."""
+    plant = MultibodyPlant(0.0)
+    arm, tool, tool_body, _, _ = _add_models(plant, None, scenario, with_rig=False)
+    plant.Finalize()
+    return plant, tool_body, _tool_geometry(plant, tool, tool_body, scenario.models.face_markers)
+
+
+def tool_pose(plant, context, tool_body) -> np.ndarray:
+    return plant.EvalBodyPoseInWorld(context, tool_body).GetAsMatrix4()
+
+
+def marker_positions(X_WT: np.ndarray, tool: ToolGeometry) -> np.ndarray:
+    """(3, N) world marker centres for a tool pose X_WT (4, 4)."""
+    return X_WT[:3, :3] @ tool.p_TM + X_WT[:3, 3:4]
+
+
+def face_normal_and_centre(X_WT: np.ndarray, tool: ToolGeometry):
+    X_WF = X_WT @ tool.X_TF
+    return X_WF[:3, 2].copy(), X_WF[:3, 3].copy()
+
+
+def goal_displacement(scenario: Scenario, X_WR: np.ndarray, face_centre_W) -> np.ndarray:
+    """(4, 4) world displacement D of the task: X_WT_goal = D X_WT_start.
+
+    A rotation by ``goal.angle_deg`` about ``goal.axis`` through the face
+    centre, then a translation, both expressed in the rig or world frame.
+    """
+    g = scenario.task.goal
+    R_frame = X_WR[:3, :3] if g.frame == "rig" else np.eye(3)
+    axis = R_frame @ np.asarray(g.axis, float)
+    angle = np.radians(g.angle_deg)
+    if abs(angle) > 0:
+        axis = axis / np.linalg.norm(axis)
+    R = RotationMatrix(AngleAxis(angle, axis)).matrix() if abs(angle) > 0 else np.eye(3)
+    c = np.asarray(face_centre_W, float)
+    D = np.eye(4)
+    D[:3, :3] = R
+    D[:3, 3] = c - R @ c + R_frame @ np.asarray(g.translation, float)
+    return D
+
+
+def solve_goal_configuration(scenario: Scenario, q_start: np.ndarray):
+    """Goal joint configuration reaching the task's tool displacement.
+
+    Returns (q_goal (6,), X_WT_goal (4, 4)). Raises ScenarioError when
+    InverseKinematics finds no solution within 1 mm and 0.1 degree.
+    """
+    plant, tool_body, tool = kinematic_plant(scenario)
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q_start)
+    X_WT0 = tool_pose(plant, context, tool_body)
+    _, centre = face_normal_and_centre(X_WT0, tool)
+    _, _, X_WR = cameras_of(scenario)
+    X_WTg = goal_displacement(scenario, X_WR, centre) @ X_WT0
+    lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    best = None
+    guesses = [q_start] + [
+        np.clip(q_start + d, lower, upper)
+        for d in (
+            np.array([0, 0, 0, 0, 0, np.pi]),
+            np.array([0, 0, 0, 0, 0, -np.pi]),
+            np.array([0, 0, 0, np.pi, 0, 0]),
+            np.array([0, 0, 0, -np.pi, 0, 0]),
+        )
+    ]
+    for guess in guesses:
+        ik = InverseKinematics(plant, with_joint_limits=True)
+        frame_T = tool_body.body_frame()
+        p = X_WTg[:3, 3]
+        ik.AddPositionConstraint(frame_T, np.zeros(3), plant.world_frame(), p - 1e-4, p + 1e-4)
+        ik.AddOrientationConstraint(
+            frame_T,
+            RotationMatrix(),
+            plant.world_frame(),
+            RotationMatrix(X_WTg[:3, :3]),
+            np.radians(0.01),
+        )
+        prog = ik.get_mutable_prog()
+        q = ik.q()
+        prog.AddQuadraticErrorCost(np.eye(6), q_start, q)
+        prog.SetInitialGuess(q, guess)
+        result = Solve(prog)
+        if result.is_success():
+            qg = result.GetSolution(q)
+            cost = float(np.sum((qg - q_start) ** 2))
+            if best is None or cost < best[1]:
+                best = (qg, cost)
+    if best is None:
+        raise ScenarioError(
+            "task.goal: InverseKinematics found no joint configuration reaching the goal pose"
+        )
+    return best[0], X_WTg
