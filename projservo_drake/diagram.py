@@ -28,11 +28,11 @@ from pydrake.systems.primitives import (
     Multiplexer,
 )
 
+from projservo_drake.observations import pack_observation
 from projservo_drake.scenario import Scenario
 from projservo_drake.systems.controllers import ControllerSetup, make_controller
 from projservo_drake.systems.monitor import GroundTruthMonitor
 from projservo_drake.systems.sensors import IdealStereoSensor, capture
-from projservo_drake.observations import pack_observation
 from projservo_drake.world import World, build_world, solve_goal_configuration
 
 
@@ -63,6 +63,40 @@ def goal_images(scenario: Scenario, world: World, X_WT_goal) -> np.ndarray:
     rng = np.random.default_rng([s.seed, 2**31 - 1])
     (uv1, v1), (uv2, v2) = capture(world.cameras, X_WT_goal, world.tool, noise, rng)
     return pack_observation(uv1, uv2, v1, v2, 0.0)
+
+
+def add_velocity_interface(builder, world: World, scenario: Scenario, command_port):
+    """Joint-velocity interface: command -> integrated desired state -> plant.
+
+    The command (n, rad/s) is integrated at the plant step into ``q_d``; the
+    desired state ``[q_d, qdot]`` is tracked by an InverseDynamicsController
+    on the arm model (gravity and inertia compensated, PD gains of
+    ``scenario.arm_interface``). Returns the integrator (its state is q_d).
+    """
+    plant = world.plant
+    n = plant.num_positions()
+    a = scenario.arm_interface
+    integrator = builder.AddSystem(DiscreteTimeIntegrator(n, scenario.plant_step_s))
+    integrator.set_name("velocity_integrator")
+    desired = builder.AddSystem(Multiplexer([n, n]))
+    desired.set_name("desired_state")
+    idc = builder.AddSystem(
+        InverseDynamicsController(
+            plant,
+            kp=np.full(n, a.kp),
+            ki=np.full(n, a.ki),
+            kd=np.full(n, a.kd),
+            has_reference_acceleration=False,
+        )
+    )
+    idc.set_name("inverse_dynamics")
+    builder.Connect(command_port, integrator.get_input_port(0))
+    builder.Connect(integrator.get_output_port(0), desired.get_input_port(0))
+    builder.Connect(command_port, desired.get_input_port(1))
+    builder.Connect(desired.get_output_port(0), idc.get_input_port_desired_state())
+    builder.Connect(plant.get_state_output_port(world.arm), idc.get_input_port_estimated_state())
+    builder.Connect(idc.get_output_port_control(), plant.get_actuation_input_port(world.arm))
+    return integrator
 
 
 def build_closed_loop(scenario: Scenario, *, meshcat=None, projective_model=None) -> ClosedLoop:
@@ -112,31 +146,14 @@ def build_closed_loop(scenario: Scenario, *, meshcat=None, projective_model=None
     )
     controller.set_name(scenario.controller.name)
     demux = builder.AddSystem(Demultiplexer([n, n]))
+    demux.set_name("joint_positions")
     builder.Connect(plant.get_state_output_port(world.arm), demux.get_input_port(0))
     builder.Connect(sensor.GetOutputPort("observations"), controller.GetInputPort("observations"))
     builder.Connect(goal_src.get_output_port(), controller.GetInputPort("goal_observations"))
     builder.Connect(demux.get_output_port(0), controller.GetInputPort("joint_positions"))
 
-    # Joint-velocity interface.
-    a = scenario.arm_interface
-    integrator = builder.AddSystem(DiscreteTimeIntegrator(n, scenario.plant_step_s))
-    integrator.set_name("velocity_integrator")
-    desired = builder.AddSystem(Multiplexer([n, n]))
-    idc = builder.AddSystem(
-        InverseDynamicsController(
-            plant, kp=np.full(n, a.kp), ki=np.full(n, a.ki), kd=np.full(n, a.kd),
-            has_reference_acceleration=False,
-        )
-    )
-    idc.set_name("inverse_dynamics")
     qdot = controller.GetOutputPort("joint_velocity_command")
-    builder.Connect(qdot, integrator.get_input_port(0))
-    builder.Connect(integrator.get_output_port(0), desired.get_input_port(0))
-    builder.Connect(qdot, desired.get_input_port(1))
-    builder.Connect(desired.get_output_port(0), idc.get_input_port_desired_state())
-    builder.Connect(plant.get_state_output_port(world.arm), idc.get_input_port_estimated_state())
-    builder.Connect(idc.get_output_port_control(), plant.get_actuation_input_port(world.arm))
-
+    integrator = add_velocity_interface(builder, world, scenario, qdot)
     cv = scenario.convergence
     monitor = builder.AddSystem(
         GroundTruthMonitor(

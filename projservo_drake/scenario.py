@@ -10,7 +10,6 @@ message starts with the dotted name of the field.
 
 import dataclasses
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -153,9 +152,65 @@ def _set_dotted(tree: dict, key: str, value) -> None:
     node[parts[-1]] = value
 
 
-def _yaml_error_field(message: str) -> str:
-    m = re.search(r"key '([^']+)'", message) or re.search(r"'([A-Za-z_][\w.]*)'", message)
-    return m.group(1) if m else "scenario"
+def _check_keys(tree, schema, prefix: str) -> None:
+    """Rejects unknown keys with their full dotted name (before typed loading)."""
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if key not in fields:
+            known = ", ".join(fields)
+            raise ScenarioError(f"{name}: unknown key (known here: {known})")
+        sub = _dataclass_type(fields[key].type)
+        if sub is not None:
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{name}: expected a mapping, got {type(value).__name__}")
+            _check_keys(value, sub, f"{name}.")
+
+
+def _dataclass_type(t):
+    t = _resolve(t)
+    return t if dataclasses.is_dataclass(t) else None
+
+
+def _resolve(t):
+    if isinstance(t, str):
+        t = eval(t, globals())  # annotations of this module only
+    return t
+
+
+def _value_fits(t, value) -> bool:
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    origin = getattr(t, "__origin__", None)
+    if t is float:
+        return number(value)
+    if t is bool:
+        return isinstance(value, bool)
+    if t is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if t is str:
+        return isinstance(value, str)
+    if origin is list:
+        return isinstance(value, list) and all(map(number, value))
+    if origin is dict:
+        return isinstance(value, dict) and all(map(number, value.values()))
+    return True
+
+
+def _locate_type_error(tree, schema, prefix: str):
+    """The dotted name of the first value whose type does not fit the schema."""
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    for key, value in tree.items():
+        t = _resolve(fields[key].type)
+        name = f"{prefix}{key}"
+        if dataclasses.is_dataclass(t):
+            found = _locate_type_error(value, t, f"{name}.")
+            if found:
+                return found
+        elif not _value_fits(t, value):
+            return name
+    return None
 
 
 def load_scenario(path=None, *, text: str | None = None, overrides=()) -> Scenario:
@@ -188,11 +243,13 @@ def load_scenario(path=None, *, text: str | None = None, overrides=()) -> Scenar
         except yaml.YAMLError:
             parsed = value
         _set_dotted(tree, key.strip(), parsed)
+    _check_keys(tree, Scenario, "")
     try:
         scenario = yaml_load_typed(schema=Scenario, data=yaml.safe_dump(tree))
-    except RuntimeError as e:
+    except (RuntimeError, ValueError, TypeError) as e:
         msg = str(e).splitlines()[0]
-        raise ScenarioError(f"{_yaml_error_field(msg)}: {msg}") from None
+        where = _locate_type_error(tree, Scenario, "") or "scenario"
+        raise ScenarioError(f"{where}: wrong type ({msg})") from None
     validate(scenario)
     return scenario
 
@@ -239,7 +296,9 @@ def validate(s: Scenario) -> None:
             raise ScenarioError(f"models.{name}: model file not found: {e}") from None
     _check(s.models.face_markers >= 3, "models.face_markers", "needs at least 3")
     r = s.rig
-    _check(len(r.position) == 3 and all(map(_finite, r.position)), "rig.position", "needs 3 numbers")
+    _check(
+        len(r.position) == 3 and all(map(_finite, r.position)), "rig.position", "needs 3 numbers"
+    )
     _check(len(r.look_at) == 3 and all(map(_finite, r.look_at)), "rig.look_at", "needs 3 numbers")
     _check(_finite(r.baseline) and r.baseline > 0, "rig.baseline", "must be > 0")
     _check(_finite(r.focal_px) and r.focal_px > 0, "rig.focal_px", "must be > 0")
@@ -286,11 +345,11 @@ def validate(s: Scenario) -> None:
     _check(cv.hold_s >= 0, "convergence.hold_s", "must be >= 0")
     _check(_finite(s.duration_s) and s.duration_s > 0, "duration_s", "must be > 0")
     _check(
-        _finite(s.plant_step_s) and 0 < s.plant_step_s <= 0.01, "plant_step_s", "must be in (0, 0.01]"
+        _finite(s.plant_step_s) and 0 < s.plant_step_s <= 0.01,
+        "plant_step_s",
+        "must be in (0, 0.01]",
     )
-    _check(
-        s.plant_step_s < 1.0 / se.rate_hz, "plant_step_s", "must be shorter than a sensor frame"
-    )
+    _check(s.plant_step_s < 1.0 / se.rate_hz, "plant_step_s", "must be shorter than a sensor frame")
 
 
 def replace(s: Scenario, **changes) -> Scenario:

@@ -5,6 +5,8 @@ positions on the tool, the face frame, the Euclidean cameras, and the goal
 configuration found with Drake's InverseKinematics.
 """
 
+import contextlib
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,9 +55,37 @@ class World:
     v_limit: np.ndarray
 
 
-def make_parser(plant, scene_graph=None) -> Parser:
-    parser = Parser(plant, scene_graph) if scene_graph is not None else Parser(plant)
-    parser.package_map().Add(PACKAGE_NAME, str(MODELS_DIR))
+@contextlib.contextmanager
+def _package_map_registration():
+    """Lets a Parser be created under ``DRAKE_ALLOW_NETWORK=meshcat``.
+
+    In pydrake 1.51 a new PackageMap registers the remote ``drake_models``
+    package and raises when the network governor forbids ``package_map`` and
+    the download cache is empty. Registering is not downloading: we allow it
+    while the Parser is made, and we never resolve ``drake_models`` (our
+    models live in ``models/``), so nothing is fetched.
+    """
+    key = "DRAKE_ALLOW_NETWORK"
+    old = os.environ.get(key)
+    if old is not None and "package_map" not in old.split(":") and old != "":
+        os.environ[key] = f"{old}:package_map" if old != "none" else "package_map"
+    try:
+        yield
+    finally:
+        if old is not None:
+            os.environ[key] = old
+
+
+def make_parser(plant, scene_graph=None, prefix=None) -> Parser:
+    """A Parser that resolves ``package://projservo_models`` offline."""
+    with _package_map_registration():
+        if prefix is not None:
+            parser = Parser(plant, scene_graph, prefix)
+        elif scene_graph is not None:
+            parser = Parser(plant, scene_graph)
+        else:
+            parser = Parser(plant)
+        parser.package_map().Add(PACKAGE_NAME, str(MODELS_DIR))
     return parser
 
 
@@ -85,8 +115,7 @@ def _add_models(plant, scene_graph, scenario: Scenario, *, with_rig: bool):
     cam1, cam2, X_WR = cameras_of(scenario)
     if with_rig:
         for k, cam in enumerate((cam1, cam2)):
-            p = Parser(plant, scene_graph, f"camera{k + 1}")
-            p.package_map().Add(PACKAGE_NAME, str(MODELS_DIR))
+            p = make_parser(plant, scene_graph, f"camera{k + 1}")
             (inst,) = p.AddModels(url=m.camera_body)
             body = plant.GetBodyByName("body", inst)
             plant.WeldFrames(

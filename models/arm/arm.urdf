@@ -37,7 +37,8 @@
     <child link="link1"/>
     <origin xyz="0 0 0.3"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-2.967060" upper="2.967060" velocity="2.5" effort="150"/>
+    <limit lower="-2.967060" upper="2.967060"
+           velocity="2.5" effort="150"/>
     <dynamics damping="0.5"/>
   </joint>
   <transmission name="joint1_tr">
@@ -66,7 +67,8 @@
     <child link="link2"/>
     <origin xyz="0 0 0.15"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-2.094395" upper="2.094395" velocity="2.5" effort="150"/>
+    <limit lower="-2.094395" upper="2.094395"
+           velocity="2.5" effort="150"/>
     <dynamics damping="0.5"/>
   </joint>
   <transmission name="joint2_tr">
@@ -95,7 +97,8 @@
     <child link="link3"/>
     <origin xyz="0 0 0.45"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-2.617994" upper="2.617994" velocity="3.0" effort="80"/>
+    <limit lower="-2.617994" upper="2.617994"
+           velocity="3.0" effort="80"/>
     <dynamics damping="0.5"/>
   </joint>
   <transmission name="joint3_tr">
@@ -124,7 +127,8 @@
     <child link="link4"/>
     <origin xyz="0 0 0.2"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-4.712389" upper="4.712389" velocity="4.0" effort="30"/>
+    <limit lower="-4.712389" upper="4.712389"
+           velocity="4.0" effort="30"/>
     <dynamics damping="0.5"/>
   </joint>
   <transmission name="joint4_tr">
@@ -153,7 +157,8 @@
     <child link="link5"/>
     <origin xyz="0 0 0.25"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-2.094395" upper="2.094395" velocity="4.0" effort="30"/>
+    <limit lower="-2.094395" upper="2.094395"
+           velocity="4.0" effort="30"/>
     <dynamics damping="0.5"/>
   </joint>
   <transmission name="joint5_tr">
@@ -182,7 +187,8 @@
     <child link="link6"/>
     <origin xyz="0 0 0.0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-4.712389" upper="4.712389" velocity="5.0" effort="15"/>
+    <limit lower="-4.712389" upper="4.712389"
+           velocity="5.0" effort="15"/>
     <dynamics damping="0.5"/>
   </joint>
   <transmission name="joint6_tr">

@@ -67,7 +67,8 @@ def _joint(name, parent, xyz, axis, lo, hi, vel, effort, child):
     <child link="{child}"/>
     <origin xyz="{xyz[0]} {xyz[1]} {xyz[2]}"/>
     <axis xyz="{axis[0]} {axis[1]} {axis[2]}"/>
-    <limit lower="{math.radians(lo):.6f}" upper="{math.radians(hi):.6f}" velocity="{vel}" effort="{effort}"/>
+    <limit lower="{math.radians(lo):.6f}" upper="{math.radians(hi):.6f}"
+           velocity="{vel}" effort="{effort}"/>
     <dynamics damping="0.5"/>
   </joint>
   <transmission name="{name}_tr">

@@ -80,7 +80,9 @@ def main():
       </inertial>
       <visual name="stem">
         <pose>0 0 {(FACE_Z - pz) / 2} 0 0 0</pose>
-        <geometry><cylinder><radius>0.012</radius><length>{FACE_Z - pz}</length></cylinder></geometry>
+        <geometry>
+          <cylinder><radius>0.012</radius><length>{FACE_Z - pz}</length></cylinder>
+        </geometry>
         <material><diffuse>0.25 0.25 0.25 1</diffuse></material>
       </visual>
       <visual name="plate">

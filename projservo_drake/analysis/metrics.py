@@ -101,9 +101,7 @@ def compute_metrics(
         controller_step_us_median=_num(np.median(step_us)) if step_us.size else None,
     )
     faults = [
-        c
-        for c in status_codes
-        if c not in (ControllerStatus.OK, ControllerStatus.NO_OBSERVATION)
+        c for c in status_codes if c not in (ControllerStatus.OK, ControllerStatus.NO_OBSERVATION)
     ]
     m["controller_status"] = CONTROLLER_STATUS_NAMES.get(faults[0], "unknown") if faults else "ok"
     if failed:

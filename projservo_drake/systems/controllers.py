@@ -130,8 +130,10 @@ class ControllerBlock(LeafSystem):
         qdot = np.zeros(n)
         if obs.t_capture < 0:
             status = ControllerStatus.NO_OBSERVATION
-        elif not _finite_observation(obs) or not _finite_observation(goal) or not np.all(
-            np.isfinite(q)
+        elif (
+            not _finite_observation(obs)
+            or not _finite_observation(goal)
+            or not np.all(np.isfinite(q))
         ):
             status = ControllerStatus.NAN_INPUT
         else:
@@ -196,7 +198,11 @@ class StackedPinvCalibrated(ControllerBlock):
         X_WT = plant.EvalBodyPoseInWorld(ctx, self._tool_body).GetAsMatrix4()
         p_W = X_WT[:3, :3] @ self._geom.p_TM + X_WT[:3, 3:4]
         Jv = plant.CalcJacobianTranslationalVelocity(
-            ctx, JacobianWrtVariable.kV, frame_T, self._geom.p_TM, plant.world_frame(),
+            ctx,
+            JacobianWrtVariable.kV,
+            frame_T,
+            self._geom.p_TM,
+            plant.world_frame(),
             plant.world_frame(),
         ).reshape(-1, 3, self._n)
         rows, errs = [], []
@@ -226,5 +232,7 @@ def make_controller(name: str, *, setup: ControllerSetup, config) -> ControllerB
         cls = CONTROLLERS[name]
     except KeyError:
         known = ", ".join(sorted(CONTROLLERS))
-        raise ScenarioError(f"controller.name: unknown controller '{name}' (known: {known})") from None
+        raise ScenarioError(
+            f"controller.name: unknown controller '{name}' (known: {known})"
+        ) from None
     return cls(setup=setup, config=config)

@@ -99,9 +99,7 @@ class GroundTruthMonitor(LeafSystem):
         self._state_in = self.DeclareVectorInputPort("state", 2 * n_joints)
         self._cmd_in = self.DeclareVectorInputPort("command", n_joints)
         self._status_in = self.DeclareVectorInputPort("controller_status", 2)
-        self.DeclareVectorOutputPort(
-            "sample", BasicVector(self.layout.size), self._calc_sample
-        )
+        self.DeclareVectorOutputPort("sample", BasicVector(self.layout.size), self._calc_sample)
         self._conv = self.DeclareDiscreteState(np.array([-1.0, -1.0]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
 

@@ -1,0 +1,144 @@
+"""The ``projservo`` command: wiring only, the logic lives in the library.
+
+Exit codes: 0 when the command ran (whatever the simulated outcome), 2 on a
+user error (one line on stderr naming the field, file or value), 1 on an
+internal error.
+"""
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from projservo_drake.errors import UserError
+
+
+def _load(args):
+    from projservo_drake.scenario import load_scenario
+
+    overrides = list(args.set or [])
+    if getattr(args, "controller", None):
+        overrides.append(f"controller.name={args.controller}")
+    if getattr(args, "duration", None) is not None:
+        overrides.append(f"duration_s={args.duration}")
+    return load_scenario(args.scenario, overrides=overrides)
+
+
+def cmd_run(args) -> int:
+    from projservo_drake.simulate import run_scenario
+
+    scenario = _load(args)
+    out = Path(args.out) if args.out else Path("results") / Path(args.scenario).stem
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+        print(f"Meshcat: {meshcat.web_url()}", file=sys.stderr)
+    metrics = run_scenario(
+        scenario,
+        out_dir=out,
+        meshcat=meshcat,
+        html=args.html,
+        realtime_rate=1.0 if args.meshcat else 0.0,
+        progress=sys.stderr.isatty(),
+    )
+    keys = (
+        "status",
+        "time_to_converge_s",
+        "final_marker_error_mm",
+        "final_image_error_px",
+        "min_visibility_cosine",
+        "occluded_frames",
+        "realtime_factor",
+    )
+    print(json.dumps({k: metrics[k] for k in keys}))
+    print(f"results: {out}", file=sys.stderr)
+    if args.meshcat and not args.no_wait:
+        input("Simulation done; press Enter to close Meshcat.")
+    return 0
+
+
+def cmd_diagram(args) -> int:
+    from projservo_drake.diagram import build_closed_loop
+
+    scenario = _load(args)
+    loop = build_closed_loop(scenario)
+    dot = loop.diagram.GetGraphvizString(max_depth=1)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    dot_path = out.with_suffix(".dot")
+    dot_path.write_text(dot)
+    written = [dot_path]
+    if out.suffix in (".svg", ".png"):
+        import shutil
+        import subprocess
+
+        if shutil.which("dot") is None:
+            print(
+                "warning: graphviz 'dot' not installed; wrote only the .dot file", file=sys.stderr
+            )
+        else:
+            subprocess.run(
+                ["dot", f"-T{out.suffix[1:]}", str(dot_path), "-o", str(out)], check=True
+            )
+            written.append(out)
+    print(" ".join(map(str, written)))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="projservo",
+        description="Stereo visual servoing in projective space (Ruf & Horaud 2000) on Drake.",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def scenario_args(sp):
+        sp.add_argument("scenario", help="scenario YAML (see diagrams/)")
+        sp.add_argument(
+            "--set",
+            action="append",
+            metavar="KEY=VALUE",
+            help="override a scenario field, e.g. --set sensor.noise_px=0.5",
+        )
+        sp.add_argument("--controller", metavar="NAME", help="controller block by name")
+
+    r = sub.add_parser("run", help="simulate a scenario and write its results folder")
+    scenario_args(r)
+    r.add_argument("--duration", type=float, metavar="S", help="simulated duration (s)")
+    r.add_argument("--out", metavar="DIR", help="results folder (default results/<scenario>)")
+    r.add_argument("--meshcat", action="store_true", help="serve a live Meshcat view")
+    r.add_argument("--no-wait", action="store_true", help="with --meshcat: do not wait for Enter")
+    r.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat replay")
+    r.set_defaults(func=cmd_run)
+
+    d = sub.add_parser("diagram", help="draw the closed-loop diagram (Graphviz)")
+    scenario_args(d)
+    d.add_argument("--out", required=True, metavar="FILE", help=".dot, .svg or .png")
+    d.set_defaults(func=cmd_diagram)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except UserError as e:
+        print(f"projservo: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("projservo: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # internal error: short message, traceback on demand
+        if os.environ.get("PROJSERVO_DEBUG"):
+            raise
+        print(f"projservo: internal error: {type(e).__name__}: {e}", file=sys.stderr)
+        print("(set PROJSERVO_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

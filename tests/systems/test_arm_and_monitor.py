@@ -1,0 +1,164 @@
+"""Velocity interface tracking, the monitor's visibility cosine, and safety."""
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from projservo_drake.diagram import add_velocity_interface
+from projservo_drake.observations import pack_observation, unpack_observation
+from projservo_drake.scenario import ControllerConfig, Scenario
+from projservo_drake.status import ControllerStatus
+from projservo_drake.systems.controllers import ControllerSetup, StackedPinvCalibrated
+from projservo_drake.systems.monitor import GroundTruthMonitor
+from projservo_drake.world import ToolGeometry, build_world, cameras_of
+
+
+def test_velocity_interface_tracks_a_commanded_joint_velocity():
+    scenario = Scenario()
+    builder = DiagramBuilder()
+    world = build_world(builder, scenario, with_rig=False)
+    qdot = np.radians([10.0, -5.0, 8.0, 20.0, -15.0, 30.0])
+    src = builder.AddSystem(ConstantVectorSource(qdot))
+    integrator = add_velocity_interface(builder, world, scenario, src.get_output_port())
+    log = LogVectorOutput(world.plant.get_state_output_port(), builder, 0.01)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    q0 = np.radians(scenario.task.start_q_deg)
+    world.plant.SetPositions(world.plant.GetMyMutableContextFromRoot(ctx), q0)
+    integrator.set_integral_value(integrator.GetMyMutableContextFromRoot(ctx), q0)
+    sim.AdvanceTo(1.0)
+    data = log.FindLog(ctx)
+    t = data.sample_times()
+    q = data.data()[:6]
+    v = data.data()[6:]
+    late = t > 0.5
+    # After the start transient: the velocity is the command, the position follows.
+    tol = np.radians(0.5)
+    np.testing.assert_allclose(v[:, late], qdot[:, None] * np.ones(late.sum()), atol=tol)
+    expected = q0[:, None] + qdot[:, None] * t[None, :]
+    np.testing.assert_allclose(q[:, late], expected[:, late], atol=np.radians(0.5))
+
+
+def _monitor_with_pose(X_WT):
+    scenario = Scenario()
+    cams = cameras_of(scenario)[:2]
+    tool = ToolGeometry(np.array([[0.0], [0.0], [0.0]]), np.array([True]), np.eye(4))
+    mon = GroundTruthMonitor(
+        cameras=cams,
+        tool=tool,
+        tool_body_index=0,
+        X_WT_start=X_WT,
+        X_WT_goal=X_WT,
+        period=0.04,
+        image_tol_px=1.0,
+        marker_tol_m=0.002,
+        hold_s=1.0,
+        stop_when_converged=False,
+    )
+    ctx = mon.CreateDefaultContext()
+    mon.GetInputPort("body_poses").FixValue(ctx, AbstractValue.Make([RigidTransform(X_WT)]))
+    mon.GetInputPort("state").FixValue(ctx, np.zeros(12))
+    mon.GetInputPort("command").FixValue(ctx, np.zeros(6))
+    mon.GetInputPort("controller_status").FixValue(ctx, np.zeros(2))
+    y = mon.get_output_port(0).Eval(ctx)
+    return cams, y[mon.layout.slices["visibility_cosine"]]
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 30.0, 60.0, 89.0, 91.0, 120.0, 180.0])
+def test_monitor_visibility_cosine_on_hand_built_poses(tilt_deg):
+    """Face normal tilted from the direction to camera 1 by tilt: cos(tilt)."""
+    cam1, cam2, _ = cameras_of(Scenario())
+    centre = np.array([0.68, 0.1, 0.7])
+    d = cam1.p_WC - centre
+    d /= np.linalg.norm(d)
+    # Rotate d about an axis perpendicular to it.
+    axis = np.cross(d, [0, 0, 1.0])
+    axis /= np.linalg.norm(axis)
+    from pydrake.common.eigen_geometry import AngleAxis
+
+    n = RotationMatrix(AngleAxis(np.radians(tilt_deg), axis)).matrix() @ d
+    x = np.cross(axis, n)
+    X = np.eye(4)
+    X[:3, :3] = np.column_stack([x / np.linalg.norm(x), axis, n])
+    X[:3, 2] = n
+    X[:3, 0] = np.cross(axis, n)
+    X[:3, 1] = np.cross(n, X[:3, 0])
+    X[:3, 3] = centre
+    _, vis = _monitor_with_pose(X)
+    assert vis[0] == pytest.approx(np.cos(np.radians(tilt_deg)), abs=1e-9)
+    d2 = cam2.p_WC - centre
+    assert vis[1] == pytest.approx(n @ d2 / np.linalg.norm(d2), abs=1e-9)
+
+
+def _calibrated_block(**gains):
+    scenario = Scenario()
+    cams = cameras_of(scenario)[:2]
+    setup = ControllerSetup(
+        n_markers=8,
+        rate_hz=25.0,
+        q_lower=-np.ones(6) * 3,
+        q_upper=np.ones(6) * 3,
+        v_limit=np.ones(6),
+        on_face=np.arange(8) < 6,
+        cameras=cams,
+        scenario=scenario,
+    )
+    return StackedPinvCalibrated(setup=setup, config=ControllerConfig(gains=gains))
+
+
+def _step(block, obs, goal, q):
+    ctx = block.CreateDefaultContext()
+    block.GetInputPort("observations").FixValue(ctx, obs)
+    block.GetInputPort("goal_observations").FixValue(ctx, goal)
+    block.GetInputPort("joint_positions").FixValue(ctx, q)
+    ctx.SetDiscreteState(block.EvalUniquePeriodicDiscreteUpdate(ctx))
+    cmd = block.GetOutputPort("joint_velocity_command").Eval(ctx)
+    status = block.GetOutputPort("status").Eval(ctx)
+    return ctx, cmd, ControllerStatus(int(status[0]))
+
+
+def _obs(shift=0.0, valid=True, t=0.1):
+    rng = np.random.default_rng(0)
+    m1 = rng.uniform(250, 400, (2, 8)) + shift
+    m2 = m1 - [[20.0], [0.0]]
+    v = np.full(8, valid)
+    return pack_observation(m1, m2, v, v, t)
+
+
+def test_safety_latch_on_missing_markers_and_nan():
+    block = _calibrated_block()
+    q = np.radians(Scenario().task.start_q_deg)
+    _, cmd, status = _step(block, _obs(5.0), _obs(), q)
+    assert status == ControllerStatus.OK and np.linalg.norm(cmd) > 0 and np.all(np.isfinite(cmd))
+    _, cmd, status = _step(block, _obs(5.0, valid=False), _obs(), q)
+    assert status == ControllerStatus.MARKERS_MISSING and not cmd.any()
+    bad = _obs(5.0)
+    bad[0] = np.nan  # a valid marker with a NaN pixel
+    _, cmd, status = _step(block, bad, _obs(), q)
+    assert status == ControllerStatus.NAN_INPUT and not cmd.any()
+    _, cmd, status = _step(block, _obs(5.0), _obs(), q * np.nan)
+    assert status == ControllerStatus.NAN_INPUT and not cmd.any()
+
+
+def test_latched_block_stays_stopped():
+    block = _calibrated_block()
+    q = np.radians(Scenario().task.start_q_deg)
+    ctx, _, status = _step(block, _obs(5.0, valid=False), _obs(), q)
+    assert status == ControllerStatus.MARKERS_MISSING
+    block.GetInputPort("observations").FixValue(ctx, _obs(5.0))
+    ctx.SetDiscreteState(block.EvalUniquePeriodicDiscreteUpdate(ctx))
+    assert not block.GetOutputPort("joint_velocity_command").Eval(ctx).any()
+
+
+def test_joint_speed_limit_scales_uniformly():
+    block = _calibrated_block(**{"lambda": 50.0})
+    q = np.radians(Scenario().task.start_q_deg)
+    _, cmd, _ = _step(block, _obs(30.0), _obs(), q)
+    raw = block.compute(unpack_observation(_obs(30.0), 8), unpack_observation(_obs(), 8), q)
+    assert np.max(np.abs(cmd)) == pytest.approx(1.0)  # v_limit = 1 rad/s
+    np.testing.assert_allclose(cmd / np.linalg.norm(cmd), raw / np.linalg.norm(raw), atol=1e-12)

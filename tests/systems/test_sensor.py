@@ -1,0 +1,134 @@
+"""Ideal stereo sensor: projection, missing-marker rules, rate and latency."""
+
+import cv2
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from projservo_drake.observations import unpack_observation
+from projservo_drake.scenario import Scenario
+from projservo_drake.systems.sensors import IdealStereoSensor, capture
+from projservo_drake.world import ToolGeometry, build_world, cameras_of
+
+
+@pytest.fixture(scope="module")
+def rig():
+    cam1, cam2, X_WR = cameras_of(Scenario())
+    return cam1, cam2, X_WR
+
+
+def test_projection_matches_opencv(rig):
+    cam = rig[0]
+    rng = np.random.default_rng(1)
+    p_W = np.array(Scenario().rig.look_at)[:, None] + rng.uniform(-0.2, 0.2, (3, 20))
+    uv, depth = cam.project(p_W)
+    R_CW = cam.R_WC.T
+    rvec, _ = cv2.Rodrigues(R_CW)
+    tvec = -R_CW @ cam.p_WC
+    uv_cv, _ = cv2.projectPoints(p_W.T.copy(), rvec, tvec, cam.K, np.zeros(5))
+    np.testing.assert_allclose(uv.T, uv_cv[:, 0, :], atol=1e-9)
+    assert np.all(depth > 0)
+
+
+def _tool():
+    p_TM = np.array([[0.0, 0.05, -0.05, 0.0], [0.0, 0.0, 0.02, 0.0], [0.0, 0.0, 0.0, 0.05]])
+    return ToolGeometry(p_TM, np.array([True, True, True, False]), np.eye(4))
+
+
+def _pose_facing(cam, towards=True, at=None):
+    """Tool pose at ``at`` with the face normal (tool z) towards/away from cam."""
+    at = np.asarray(at if at is not None else [0.68, 0.1, 0.7], float)
+    z = cam.p_WC - at
+    z /= np.linalg.norm(z)
+    if not towards:
+        z = -z
+    x = np.cross([0, 0, 1.0], z)
+    x /= np.linalg.norm(x)
+    X = np.eye(4)
+    X[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    X[:3, 3] = at
+    return X
+
+
+def test_face_turned_away_hides_face_markers_only(rig):
+    cam1, cam2, _ = rig
+    tool = _tool()
+    (uv1, v1), (uv2, v2) = capture((cam1, cam2), _pose_facing(cam1, True), tool)
+    assert v1.all() and v2.all()
+    (uv1, v1), (uv2, v2) = capture((cam1, cam2), _pose_facing(cam1, False), tool)
+    np.testing.assert_array_equal(v1, [False, False, False, True])
+    np.testing.assert_array_equal(v2, [False, False, False, True])
+
+
+def test_out_of_image_and_behind_camera_are_missing(rig):
+    cam1, cam2, _ = rig
+    tool = _tool()
+    # Far to the side: outside both images.
+    X = _pose_facing(cam1, True, at=[0.68, 3.0, 0.7])
+    (_, v1), (_, v2) = capture((cam1, cam2), X, tool)
+    assert not v1.any() and not v2.any()
+    # Behind camera 1.
+    behind = cam1.p_WC - 0.5 * cam1.R_WC[:, 2]
+    X = _pose_facing(cam1, True, at=behind)
+    (_, v1), _ = capture((cam1, cam2), X, tool)
+    assert not v1.any()
+
+
+def test_noise_statistics_and_seed(rig):
+    cam1, cam2, _ = rig
+    tool = _tool()
+    X = _pose_facing(cam1, True)
+    clean = capture((cam1, cam2), X, tool)[0][0]
+    draws = np.array(
+        [
+            capture((cam1, cam2), X, tool, 0.5, np.random.default_rng([3, k]))[0][0]
+            for k in range(400)
+        ]
+    )
+    err = draws - clean
+    assert abs(err.std() - 0.5) < 0.03 and abs(err.mean()) < 0.03
+    again = capture((cam1, cam2), X, tool, 0.5, np.random.default_rng([3, 0]))[0][0]
+    np.testing.assert_array_equal(again, draws[0])
+
+
+@pytest.mark.parametrize("latency", [0, 1, 3])
+def test_rate_and_latency_of_the_sample_times(latency):
+    scenario = Scenario()
+    builder = DiagramBuilder()
+    world = build_world(builder, scenario, with_rig=False)
+    rate = 20.0
+    sensor = builder.AddSystem(
+        IdealStereoSensor(
+            cameras=world.cameras,
+            tool=world.tool,
+            tool_body_index=world.tool_body.index(),
+            rate_hz=rate,
+            latency_frames=latency,
+        )
+    )
+    builder.Connect(world.plant.get_body_poses_output_port(), sensor.get_input_port(0))
+    zero = builder.AddSystem(ConstantVectorSource(np.zeros(6)))
+    builder.Connect(zero.get_output_port(), world.plant.get_actuation_input_port())
+    # Log at 1 kHz to see exactly when the output changes.
+    log = LogVectorOutput(sensor.get_output_port(0), builder, 0.001)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.AdvanceTo(0.5)
+    data = log.FindLog(sim.get_context())
+    n = world.tool.n_markers
+    t_cap = np.array([unpack_observation(x, n).t_capture for x in data.data().T])
+    times = data.sample_times()
+    checked = 0
+    for t, tc in zip(times, t_cap):
+        if abs(t * rate - round(t * rate)) < 1e-6:
+            continue  # at a frame time the log may precede the update
+        checked += 1
+        k = np.floor(t * rate)  # frames taken so far: 0 .. k
+        expected = (k - latency) / rate
+        if expected < 0:
+            assert tc < 0
+        else:
+            assert tc == pytest.approx(expected, abs=1e-9), (t, tc)
+    assert checked > 400

@@ -1,0 +1,78 @@
+"""Scenario parsing and every rejection, through the CLI (exit 2, one line)."""
+
+import os
+
+import pytest
+
+from projservo_drake.cli import main
+from projservo_drake.errors import ScenarioError
+from projservo_drake.scenario import dump_scenario, load_scenario
+
+ROLL180 = os.path.join(os.path.dirname(__file__), "..", "diagrams", "roll180.yaml")
+
+
+def test_roll180_parses_with_its_values():
+    s = load_scenario(ROLL180)
+    assert s.name == "roll180"
+    assert s.task.goal.angle_deg == 180.0
+    assert s.sensor.rate_hz == 25.0 and s.sensor.latency_frames == 1
+    assert s.plant_step_s == 0.001
+
+
+def test_overrides_and_dump_round_trip(tmp_path):
+    s = load_scenario(ROLL180, overrides=["sensor.noise_px=0.25", "controller.gains.lambda=0.2"])
+    assert s.sensor.noise_px == 0.25 and s.controller.gains["lambda"] == 0.2
+    path = tmp_path / "resolved.yaml"
+    path.write_text(dump_scenario(s))
+    again = load_scenario(path)
+    assert again == s
+
+
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ("sensor.bogus=1", "sensor.bogus"),
+        ("sensor.rate_hz=abc", "sensor.rate_hz"),
+        ("sensor.latency_frames=1.5", "sensor.latency_frames"),
+        ("sensor.rate_hz=-5", "sensor.rate_hz"),
+        ("sensor.noise_px=-0.1", "sensor.noise_px"),
+        ("models.arm=/no/such/arm.urdf", "models.arm"),
+        ("controller.name=no_such_law", "controller.name"),
+        ("task.start_q_deg=[1,2,3]", "task.start_q_deg"),
+        ("task.goal.frame=camera", "task.goal.frame"),
+        ("duration_s=0", "duration_s"),
+    ],
+)
+def test_rejections_name_the_field(override, field):
+    with pytest.raises(ScenarioError) as e:
+        load_scenario(ROLL180, overrides=[override])
+    assert str(e.value).startswith(field + ":"), str(e.value)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["run", ROLL180, "--set", "sensor.bogus=1"],
+        ["run", ROLL180, "--controller", "nope"],
+        ["run", ROLL180, "--set", "sensor.rate_hz=-1"],
+        ["run", "does_not_exist.yaml"],
+        ["run", ROLL180, "--set", "models.tool=/missing.sdf"],
+        # A goal the IK cannot reach: translate the face 3 m away.
+        ["run", ROLL180, "--set", "task.goal.translation=[3.0, 0.0, 0.0]"],
+    ],
+)
+def test_cli_user_errors_exit_2_with_one_line(args, capsys, tmp_path):
+    out = tmp_path / "res"
+    code = main(args + (["--out", str(out)] if args[1] != "does_not_exist.yaml" else []))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith("projservo: error: "), err
+    assert "Traceback" not in err[0]
+    assert not out.exists()  # nothing half-written before the run starts
+
+
+def test_malformed_yaml_file(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("sensor: [unclosed\n")
+    assert main(["run", str(bad)]) == 2
+    assert "not valid YAML" in capsys.readouterr().err
