@@ -1,0 +1,146 @@
+"""Projective kinematics of a serial arm: POE forward model, operators at Q, Jacobians.
+
+Paper [10]-[13], [25]. Everything lives in the (unknown) projective frame of the
+stereo rig; joint operators ``Ĥ_j`` (4, 4) are those identified at the home
+configuration ``Q0``, and the model is zero-referenced there:
+``H̄(q) = exp(dq_1 Ĥ_1) ... exp(dq_n Ĥ_n)`` with ``dq = q - q_home``, and a point seen as
+``M_home`` (4,) at ``Q0`` is at ``M(q) = H̄(q) M_home``.
+
+The Jacobians run in the control loop: they are batched matrix products, with no
+Python loop over points.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+_I4 = np.eye(4)
+
+
+@dataclass(eq=False)
+class ProjectiveKinematics:
+    """Product-of-exponentials model of a serial arm in a projective frame [10].
+
+    H_hat: (n, 4, 4) joint operators at the home configuration; revolute ones are
+    unit (spectrum {±i, 0, 0}) so that joint values are radians.
+    q_home: (n,) joint values of the home configuration Q0.
+    prismatic: (n,) bool, True for prismatic joints (Ĥ² = 0); default all revolute.
+    """
+
+    H_hat: np.ndarray
+    q_home: np.ndarray
+    prismatic: np.ndarray | None = None
+    _H_hat2: np.ndarray = field(init=False, repr=False)
+    _any_prismatic: bool = field(init=False, repr=False)
+
+    def __post_init__(self):
+        self.H_hat = np.array(self.H_hat, dtype=float)
+        self.q_home = np.array(self.q_home, dtype=float).reshape(-1)
+        n = self.q_home.shape[0]
+        if self.H_hat.shape != (n, 4, 4):
+            raise ValueError(f"H_hat must be ({n}, 4, 4), got {self.H_hat.shape}")
+        if self.prismatic is None:
+            self.prismatic = np.zeros(n, dtype=bool)
+        self.prismatic = np.array(self.prismatic, dtype=bool).reshape(n)
+        # Ĥ² is all the closed-form exponential [8] needs beyond Ĥ: precompute it.
+        self._any_prismatic = bool(self.prismatic.any())
+        self._H_hat2 = np.where(self.prismatic[:, None, None], 0.0, self.H_hat @ self.H_hat)
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return self.q_home.shape[0]
+
+    def _joint_exps(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """exp(dq_j Ĥ_j) and its exact inverse exp(-dq_j Ĥ_j), both (n, 4, 4)."""
+        dq = np.asarray(q, float) - self.q_home
+        alpha = np.sin(dq)
+        beta = 1.0 - np.cos(dq)
+        if self._any_prismatic:
+            alpha = np.where(self.prismatic, dq, alpha)
+            beta = np.where(self.prismatic, 0.0, beta)
+        A = self.H_hat * alpha[:, None, None]
+        B = self._H_hat2 * beta[:, None, None]
+        B += _I4
+        return B + A, B - A
+
+    def forward(self, q) -> np.ndarray:
+        """H̄(q) (4, 4): projective displacement of the tool from Q0 to q [10]."""
+        E, _ = self._joint_exps(q)
+        G = E[0]
+        for j in range(1, self.n):
+            G = G @ E[j]
+        return G
+
+    def forward_and_operators(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """(H̄(q) (4, 4), Ĥ_j|Q (n, 4, 4)) sharing one pass over the chain [10], [25]."""
+        E, Einv = self._joint_exps(q)
+        n = self.n
+        # G_prev[j] = H̄_{j-1}(Q), Ginv_prev[j] its inverse, built from the exact
+        # inverses exp(-dq Ĥ) rather than by a matrix inversion.
+        G_prev = np.empty((n, 4, 4))
+        Ginv_prev = np.empty((n, 4, 4))
+        G_prev[0] = _I4
+        Ginv_prev[0] = _I4
+        for j in range(1, n):
+            np.matmul(G_prev[j - 1], E[j - 1], out=G_prev[j])
+            np.matmul(Einv[j - 1], Ginv_prev[j - 1], out=Ginv_prev[j])
+        return G_prev[n - 1] @ E[n - 1], G_prev @ self.H_hat @ Ginv_prev
+
+    def operators_at(self, q) -> np.ndarray:
+        """Ĥ_j|Q = H̄_{j-1}(Q) Ĥ_j H̄_{j-1}(Q)^-1, (n, 4, 4) [25]."""
+        return self.forward_and_operators(q)[1]
+
+    def to_dict(self) -> dict:
+        """Plain-Python form (lists) for YAML/JSON."""
+        return {
+            "H_hat": self.H_hat.tolist(),
+            "q_home": self.q_home.tolist(),
+            "prismatic": self.prismatic.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ProjectiveKinematics":
+        """Inverse of :meth:`to_dict`."""
+        return cls(H_hat=d["H_hat"], q_home=d["q_home"], prismatic=d.get("prismatic"))
+
+
+def point_jacobian(ops_q, M) -> np.ndarray:
+    """J_M = [Ĥ_1|Q M, ..., Ĥ_n|Q M] (4, n): dM/dq of a point M (4,) at Q [12]."""
+    return (ops_q @ M).T
+
+
+def point_jacobians(ops_q, M) -> np.ndarray:
+    """Point Jacobians of M (4, N), batched: (N, 4, n), J[k] = point_jacobian(ops_q, M[:, k])."""
+    # (n, 4, 4) @ (4, N) -> (n, 4, N): one BLAS-backed product for all points.
+    return np.ascontiguousarray((ops_q @ M).transpose(2, 1, 0))
+
+
+def plane_jacobian(ops_q, a) -> np.ndarray:
+    """J_a = [-Ĥ_1|Q^T a, ..., -Ĥ_n|Q^T a] (4, n): da/dq of a plane a (4,) at Q [12]."""
+    # Row j of a @ ops_q is (Ĥ_j^T a)^T.
+    return -(a @ ops_q).T
+
+
+def plane_jacobians(ops_q, a) -> np.ndarray:
+    """Plane Jacobians of planes a (4, K) as columns, batched: (K, 4, n)."""
+    return -np.ascontiguousarray(np.einsum("jik,il->lkj", ops_q, a))
+
+
+def image_jacobian(P, M, J_M) -> np.ndarray:
+    """J_G(P M) P J_M (2, n): pixel velocity per joint velocity of point M (4,) [13].
+
+    P: (3, 4) camera; J_M: (4, n) point Jacobian;
+    J_G(m) = [[1/m3, 0, -m1/m3²], [0, 1/m3, -m2/m3²]].
+    """
+    m = P @ M
+    PJ = P @ J_M
+    return (PJ[:2] - np.outer(m[:2] / m[2], PJ[2])) / m[2]
+
+
+def image_jacobians(P, M, J) -> np.ndarray:
+    """Image Jacobians of points M (4, N) with point Jacobians J (N, 4, n): (N, 2, n)."""
+    m = P @ M  # (3, N)
+    PJ = P @ J  # (N, 3, n)
+    uv = (m[:2] / m[2]).T  # (N, 2)
+    return (PJ[:, :2, :] - uv[:, :, None] * PJ[:, 2:3, :]) / m[2][:, None, None]

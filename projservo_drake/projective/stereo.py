@@ -1,0 +1,316 @@
+"""Uncalibrated stereo: fundamental matrix, projective cameras, oriented triangulation.
+
+Paper [1] and notes section 1. Only pixels enter here. The projective frame is fixed
+once by canonical cameras ``P1 = [I | 0]``, ``P2 = [[e']_x F | e']`` and then conditioned
+by a fixed data-normalizing homography; the Euclidean frame stays unknown.
+
+Orientation: with ``P M = zeta m`` (``m = (u, v, 1)``), every triangulated point is
+scaled so that ``zeta1 > 0``, and the overall sign of ``P2`` is chosen so that
+``zeta2 > 0`` for most points. Then ``zeta = rho * depth`` with one sign of ``rho`` for
+all points in front of the cameras, which the visibility tests of section 4.2 need.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+
+class ProjectiveError(ValueError):
+    """Bad input to the projective reconstruction; the message names the cause."""
+
+
+# Relative size of the 8th singular value of the normalized 8-point design matrix
+# below which the data are rank deficient (coincident or exactly coplanar points).
+_RANK_RTOL = 1e-8
+# sigma_9 / sigma_8 above this: no single epipolar geometry explains the data
+# markedly better than another. Measured on the synthetic rig: ~0.9 for noisy
+# coplanar points, <= 0.5 for 16+ non-coplanar marker points at 1 px noise.
+_AMBIGUITY_RATIO = 0.8
+
+
+def _check_pixels(m1, m2, *, min_points: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        m1 = np.asarray(m1, dtype=float)
+        m2 = np.asarray(m2, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ProjectiveError(f"pixels are not numeric arrays: {exc}") from exc
+    if m1.ndim != 2 or m1.shape[0] != 2 or m1.shape != m2.shape:
+        raise ProjectiveError(f"pixels must be two (2, N) arrays, got {m1.shape} and {m2.shape}")
+    if not (np.isfinite(m1).all() and np.isfinite(m2).all()):
+        raise ProjectiveError("pixels contain NaN or inf")
+    if m1.shape[1] < min_points:
+        raise ProjectiveError(f"need at least {min_points} correspondences, got {m1.shape[1]}")
+    return m1, m2
+
+
+def _hartley_normalizer(m) -> np.ndarray:
+    """(3, 3) similarity taking pixels (2, N) to centroid 0, mean distance sqrt(2)."""
+    c = m.mean(axis=1)
+    d = np.sqrt(((m - c[:, None]) ** 2).sum(axis=0)).mean()
+    s = np.sqrt(2.0) / d if d > 0 else 1.0
+    return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+
+
+def _homogeneous(m) -> np.ndarray:
+    return np.vstack([m, np.ones((1, m.shape[1]))])
+
+
+def _sampson(F, x1, x2) -> np.ndarray:
+    """Sampson distances (N,) of homogeneous pixels x1, x2 (3, N) to F (pixels)."""
+    l2 = F @ x1
+    l1 = F.T @ x2
+    num = (x2 * l2).sum(axis=0)
+    den = np.sqrt(l2[0] ** 2 + l2[1] ** 2 + l1[0] ** 2 + l1[1] ** 2)
+    return num / den
+
+
+def _check_epipolar_rank(x1n, x2n) -> None:
+    """Raise ProjectiveError if normalized points cannot determine F."""
+    A = np.einsum("in,jn->nij", x2n, x1n).reshape(-1, 9)
+    s = np.linalg.svd(A, compute_uv=False)
+    if s.shape[0] < 9 or s[7] <= _RANK_RTOL * s[0]:
+        raise ProjectiveError(
+            "degenerate correspondences: the epipolar constraint is rank deficient "
+            "(coincident or coplanar points?)"
+        )
+    if s[8] > _AMBIGUITY_RATIO * s[7]:
+        raise ProjectiveError(
+            "degenerate correspondences: F is not determined "
+            f"(sigma9/sigma8 = {s[8] / s[7]:.2f}; points nearly coplanar or too noisy)"
+        )
+
+
+def _refine_fundamental(Fn, x1n, x2n, T1, T2) -> np.ndarray:
+    """Minimize the pixel Sampson error over rank-2 F (orthonormal representation).
+
+    Fn is in normalized coordinates; F = U diag(1, s, 0) V^T with U, V rotations,
+    7 parameters, so the rank-2 constraint holds exactly throughout.
+    """
+    U, S, Vt = np.linalg.svd(Fn)
+    # The third singular vectors multiply 0: flipping them makes U, V proper rotations.
+    if np.linalg.det(U) < 0:
+        U[:, 2] *= -1
+    if np.linalg.det(Vt) < 0:
+        Vt[2] *= -1
+    x1 = np.linalg.solve(T1, x1n)
+    x2 = np.linalg.solve(T2, x2n)
+
+    def build(p):
+        Ru = U @ Rotation.from_rotvec(p[:3]).as_matrix()
+        Rv = Vt.T @ Rotation.from_rotvec(p[3:6]).as_matrix()
+        return Ru @ np.diag([1.0, p[6], 0.0]) @ Rv.T
+
+    def residual(p):
+        return _sampson(T2.T @ build(p) @ T1, x1, x2)
+
+    p0 = np.r_[np.zeros(6), S[1] / S[0]]
+    sol = least_squares(residual, p0, method="lm", x_scale="jac")
+    return T2.T @ build(sol.x) @ T1
+
+
+def _fundamental_with_inliers(m1, m2) -> tuple[np.ndarray, np.ndarray]:
+    m1, m2 = _check_pixels(m1, m2)
+    T1, T2 = _hartley_normalizer(m1), _hartley_normalizer(m2)
+    x1n, x2n = T1 @ _homogeneous(m1), T2 @ _homogeneous(m2)
+    _check_epipolar_rank(x1n, x2n)
+    # LMedS needs no pixel threshold, which we could not know here.
+    F0, mask = cv2.findFundamentalMat(
+        np.ascontiguousarray(m1.T), np.ascontiguousarray(m2.T), cv2.FM_LMEDS, 0.99
+    )
+    if F0 is None or F0.shape != (3, 3):
+        raise ProjectiveError("OpenCV found no fundamental matrix for these correspondences")
+    inliers = mask.ravel().astype(bool)
+    if inliers.sum() < 8:
+        raise ProjectiveError(f"only {inliers.sum()} inliers to the fundamental matrix (< 8)")
+    Fn0 = np.linalg.inv(T2).T @ F0 @ np.linalg.inv(T1)
+    F = _refine_fundamental(Fn0, x1n[:, inliers], x2n[:, inliers], T1, T2)
+    # LMedS rejects the Gaussian tail too; re-select inliers at 3.5 robust sigmas of
+    # the refined fit and refit once if that changed the set.
+    r = np.abs(_sampson(F, _homogeneous(m1), _homogeneous(m2)))
+    reselected = r <= max(3.5 * 1.4826 * np.median(r), 1e-6)
+    if reselected.sum() >= 8 and (reselected != inliers).any():
+        inliers = reselected
+        Fn = np.linalg.inv(T2).T @ F @ np.linalg.inv(T1)
+        F = _refine_fundamental(Fn, x1n[:, inliers], x2n[:, inliers], T1, T2)
+    return F / np.linalg.norm(F), inliers
+
+
+def estimate_fundamental(m1, m2) -> np.ndarray:
+    """Fundamental matrix F (3, 3), unit Frobenius norm, with x2^T F x1 = 0.
+
+    m1, m2: (2, N) pixels of the same N >= 8 points in cameras 1 and 2.
+    OpenCV LMedS for robustness, then the pixel Sampson error minimized over rank-2
+    matrices on the inliers. Raises ProjectiveError for fewer than 8 points,
+    non-finite pixels, mismatched shapes or degenerate (e.g. coplanar) data.
+    """
+    return _fundamental_with_inliers(m1, m2)[0]
+
+
+def _skew(v) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def canonical_cameras(F) -> tuple[np.ndarray, np.ndarray]:
+    """Canonical projective cameras of F [1]: P1 = [I | 0], P2 = [[e']_x F | e'], (3, 4) each.
+
+    e' (unit) spans the left kernel of F (F^T e' = 0), the epipole in image 2.
+    """
+    F = np.asarray(F, float)
+    e2 = np.linalg.svd(F)[0][:, 2]
+    P1 = np.hstack([np.eye(3), np.zeros((3, 1))])
+    P2 = np.hstack([_skew(e2) @ F, e2[:, None]])
+    return P1, P2
+
+
+def _dlt_rows(P, m) -> np.ndarray:
+    """(N, 2, 4) rows u p3 - p1, v p3 - p2 of the triangulation DLT for one camera."""
+    return m.T[:, :, None] * P[2][None, None, :] - P[None, :2, :]
+
+
+def triangulate(P1, P2, m1, m2, *, iterations: int = 2) -> np.ndarray:
+    """Oriented points M (4, N), unit norm, zeta1 = (P1 M)_3 > 0.
+
+    P1, P2: (3, 4) cameras; m1, m2: (2, N) pixels. Linear DLT (smallest singular
+    vector of the 4x4 system per point), with each camera's rows first normalized
+    and then reweighted ``iterations`` times by 1/|zeta| so that the algebraic
+    residuals become pixel residuals (iterative linear triangulation); this makes
+    the result independent of how the pixels are batched. Columns with non-finite
+    pixels come back NaN.
+    """
+    P1 = np.asarray(P1, float)
+    P2 = np.asarray(P2, float)
+    m1 = np.asarray(m1, float)
+    m2 = np.asarray(m2, float)
+    if m1.ndim != 2 or m1.shape[0] != 2 or m1.shape != m2.shape:
+        raise ProjectiveError(f"pixels must be two (2, N) arrays, got {m1.shape} and {m2.shape}")
+    M = np.full((4, m1.shape[1]), np.nan)
+    ok = np.isfinite(m1).all(axis=0) & np.isfinite(m2).all(axis=0)
+    if not ok.any():
+        return M
+    R1 = _dlt_rows(P1, m1[:, ok])
+    R2 = _dlt_rows(P2, m2[:, ok])
+    w1 = 1.0 / np.linalg.norm(R1, axis=(1, 2))
+    w2 = 1.0 / np.linalg.norm(R2, axis=(1, 2))
+    for it in range(iterations + 1):
+        A = np.concatenate([R1 * w1[:, None, None], R2 * w2[:, None, None]], axis=1)
+        X = np.linalg.svd(A)[2][:, 3, :]  # (K, 4), unit norm
+        if it < iterations:
+            w1 = 1.0 / np.maximum(np.abs(X @ P1[2]), 1e-12)
+            w2 = 1.0 / np.maximum(np.abs(X @ P2[2]), 1e-12)
+    X *= np.where(X @ P1[2] < 0.0, -1.0, 1.0)[:, None]
+    M[:, ok] = X.T
+    return M
+
+
+def project(P, M) -> np.ndarray:
+    """Pixels (2, N) of points M (4, N) (or (2,) of a point (4,)) through camera P (3, 4)."""
+    x = np.asarray(P, float) @ np.asarray(M, float)
+    return x[:2] / x[2]
+
+
+def optical_centre(P) -> np.ndarray:
+    """Optical centre O (4,), unit norm: the kernel of P (3, 4).
+
+    Sign: O[3] > 0; if O is at infinity of the chart (|O[3]| ~ 0), its largest
+    component is made positive, so the choice is deterministic for a fixed P.
+    """
+    O = np.linalg.svd(np.asarray(P, float))[2][3]
+    pivot = O[3] if abs(O[3]) > 1e-9 else O[np.argmax(np.abs(O))]
+    return O if pivot > 0 else -O
+
+
+@dataclass(eq=False)
+class ProjectiveStereo:
+    """A calibrated-in-projective-space stereo rig.
+
+    P1, P2: (3, 4) cameras in the conditioned projective frame (sign of P2 fixed
+    so that zeta2 > 0 for most reconstructed points); F: (3, 3) fundamental matrix
+    (pixels, x2^T F x1 = 0).
+    """
+
+    P1: np.ndarray
+    P2: np.ndarray
+    F: np.ndarray
+
+    def __post_init__(self):
+        self.P1 = np.array(self.P1, dtype=float)
+        self.P2 = np.array(self.P2, dtype=float)
+        self.F = np.array(self.F, dtype=float)
+
+    def triangulate(self, m1, m2) -> np.ndarray:
+        """Oriented points (4, N) from pixels m1, m2 (2, N); see :func:`triangulate`."""
+        return triangulate(self.P1, self.P2, m1, m2)
+
+    def project(self, M) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (m1, m2), each (2, N), of points M (4, N)."""
+        return project(self.P1, M), project(self.P2, M)
+
+    def optical_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """(O1, O2), each (4,): optical centres in the projective frame."""
+        return optical_centre(self.P1), optical_centre(self.P2)
+
+    def to_dict(self) -> dict:
+        """Plain-Python form (nested lists) for YAML/JSON."""
+        return {"P1": self.P1.tolist(), "P2": self.P2.tolist(), "F": self.F.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ProjectiveStereo":
+        """Inverse of :meth:`to_dict`."""
+        return cls(P1=d["P1"], P2=d["P2"], F=d["F"])
+
+
+def conditioning_homography(M_canonical) -> np.ndarray:
+    """Fixed data-normalizing homography T (4, 4), det > 0, for canonical-frame points.
+
+    M_canonical: (4, N) oriented points of the canonical frame (P1 = [I | 0]), so
+    M[2] = zeta1 > 0. The new plane at infinity is zeta1 + delta w = 0: camera 1's
+    principal plane tilted just enough (delta small) to leave camera 1 finite, so
+    every point in front of camera 1 gets a positive last coordinate and finite
+    affine coordinates. These are then whitened: centroid to the origin, unit
+    covariance. Raises ProjectiveError if the points span less than 3D.
+    """
+    M = np.asarray(M_canonical, float)
+    r = M[3] / M[2]
+    rmax = np.abs(r).max()
+    delta = 0.25 / rmax if rmax > 0 else 1.0  # keeps zeta1 + delta w in [0.75, 1.25] zeta1
+    T0 = np.array(
+        [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, -1.0], [0.0, 0.0, 1.0, delta]]
+    )
+    X = T0 @ M
+    X = X[:3] / X[3]
+    mu = X.mean(axis=1)
+    lam, U = np.linalg.eigh(np.cov(X))
+    if lam[0] <= 1e-12 * lam[-1]:
+        raise ProjectiveError("reconstructed points span less than 3D (coplanar?)")
+    W = U @ np.diag(lam**-0.5) @ U.T
+    T1 = np.eye(4)
+    T1[:3, :3] = W
+    T1[:3, 3] = -W @ mu
+    return T1 @ T0
+
+
+def build_stereo(m1, m2) -> ProjectiveStereo:
+    """Projective stereo rig from correspondences m1, m2 (2, N), N >= 8.
+
+    F (robust + refined), canonical cameras, conditioning of the frame on the
+    inlier points (:func:`conditioning_homography`), then the sign of P2 fixed so
+    that zeta2 > 0 for the majority of points. Raises ProjectiveError on bad input.
+    """
+    m1, m2 = _check_pixels(m1, m2)
+    F, inliers = _fundamental_with_inliers(m1, m2)
+    P1c, P2c = canonical_cameras(F)
+    Mc = triangulate(P1c, P2c, m1[:, inliers], m2[:, inliers])
+    T = conditioning_homography(Mc)
+    Tinv = np.linalg.inv(T)
+    P1 = P1c @ Tinv
+    P2 = P2c @ Tinv
+    P1 /= np.linalg.norm(P1)
+    P2 /= np.linalg.norm(P2)
+    # zeta1 is frame-invariant (P1 T^-1 T M = P1 M), so T M stays oriented.
+    zeta2 = P2[2] @ (T @ Mc)
+    if np.count_nonzero(zeta2 > 0) < 0.5 * zeta2.size:
+        P2 = -P2
+    return ProjectiveStereo(P1=P1, P2=P2, F=F)
