@@ -60,6 +60,34 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_identify(args) -> int:
+    from projservo_drake.analysis.ground_truth import evaluate_model
+    from projservo_drake.identify import identify
+
+    scenario = _load(args)
+    model = identify(scenario, progress=True)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model.save(out)
+    s = model.summary
+    print(f"identified model written to {out}")
+    print(f"  markers {s.get('n_markers')}, trial views {s.get('n_trials')}")
+    print(
+        f"  reprojection RMS {s.get('rms_px', float('nan')):.3f} px "
+        f"(noise estimate {s.get('noise_estimate_px', float('nan')):.3f} px)"
+    )
+    if not args.no_check:
+        gt = evaluate_model(model, scenario)
+        print("  ground-truth check (simulation only):")
+        print(
+            f"    predicted-pixel RMS at 50 held-out configurations: "
+            f"{gt['prediction_rms_px']:.3f} px"
+        )
+        errs = ", ".join(f"{e:.3f}" for e in gt["operator_errors"])
+        print(f"    relative operator error: mean {gt['operator_error']:.4f} ({errs})")
+    return 0
+
+
 def cmd_diagram(args) -> int:
     from projservo_drake.diagram import build_closed_loop
 
@@ -113,6 +141,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-wait", action="store_true", help="with --meshcat: do not wait for Enter")
     r.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat replay")
     r.set_defaults(func=cmd_run)
+
+    i = sub.add_parser("identify", help="identify the projective arm model by trial motions")
+    scenario_args(i)
+    i.add_argument("--out", required=True, metavar="MODEL", help="model file (.npz)")
+    i.add_argument("--no-check", action="store_true", help="skip the ground-truth check")
+    i.set_defaults(func=cmd_identify)
 
     d = sub.add_parser("diagram", help="draw the closed-loop diagram (Graphviz)")
     scenario_args(d)

@@ -32,6 +32,7 @@ from projservo_drake.observations import pack_observation
 from projservo_drake.scenario import Scenario
 from projservo_drake.systems.controllers import ControllerSetup, make_controller
 from projservo_drake.systems.monitor import GroundTruthMonitor
+from projservo_drake.systems.reconstruction import ProjectiveReconstruction
 from projservo_drake.systems.sensors import IdealStereoSensor, capture
 from projservo_drake.world import World, build_world, solve_goal_configuration
 
@@ -54,6 +55,7 @@ class ClosedLoop:
     X_WT_goal: np.ndarray
     goal_observation: np.ndarray
     visualizer: object = None
+    reconstruction: object = None
 
 
 def goal_images(scenario: Scenario, world: World, X_WT_goal) -> np.ndarray:
@@ -125,6 +127,14 @@ def build_closed_loop(scenario: Scenario, *, meshcat=None, projective_model=None
     )
     sensor.set_name("stereo_sensor")
     builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port(0))
+
+    reconstruction = None
+    if projective_model is not None:
+        reconstruction = builder.AddSystem(
+            ProjectiveReconstruction(stereo=projective_model.stereo, n_markers=world.tool.n_markers)
+        )
+        reconstruction.set_name("projective_reconstruction")
+        builder.Connect(sensor.GetOutputPort("observations"), reconstruction.get_input_port(0))
 
     goal_obs = goal_images(scenario, world, X_WT_goal)
     goal_src = builder.AddSystem(ConstantVectorSource(goal_obs))
@@ -204,6 +214,7 @@ def build_closed_loop(scenario: Scenario, *, meshcat=None, projective_model=None
         X_WT_goal=X_WT_goal,
         goal_observation=goal_obs,
         visualizer=visualizer,
+        reconstruction=reconstruction,
     )
 
 

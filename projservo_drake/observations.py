@@ -71,3 +71,24 @@ def unpack_observation(x, n_markers: int) -> StereoObservation:
     valid1 = x[4 * n : 5 * n] > 0.5
     valid2 = x[5 * n : 6 * n] > 0.5
     return StereoObservation(m1, m2, valid1, valid2, float(x[6 * n]))
+
+
+def points_size(n_markers: int) -> int:
+    """Length of the flat projective-points vector: ``[M (4 N), valid (N), t]``."""
+    return 5 * n_markers + 1
+
+
+def pack_points(M, valid, t_capture) -> np.ndarray:
+    """Flat (5 N + 1,) vector of oriented projective points M (4, N) (NaN if invalid)."""
+    M = np.array(M, dtype=float, copy=True)
+    valid = np.asarray(valid, dtype=bool)
+    M[:, ~valid] = np.nan
+    return np.concatenate([M.T.ravel(), valid, [t_capture]])
+
+
+def unpack_points(x, n_markers: int):
+    """Inverse of :func:`pack_points`: (M (4, N), valid (N,), t_capture)."""
+    x = np.asarray(x, dtype=float)
+    n = n_markers
+    M = x[: 4 * n].reshape(n, 4).T
+    return M, x[4 * n : 5 * n] > 0.5, float(x[5 * n])

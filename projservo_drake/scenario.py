@@ -90,6 +90,26 @@ class TaskConfig:
 
 
 @dataclass
+class IdentificationConfig:
+    # A saved projective arm model (from `projservo identify`); empty: identify
+    # on site, in the simulated world, before the task starts.
+    model: str = ""
+    # Home configuration Q0 of the trial motions (deg); empty: the task start.
+    home_q_deg: list[float] = field(default_factory=list)
+    # Trial angles of each joint (deg, both signs), one joint at a time.
+    trial_angles_deg: list[float] = field(default_factory=lambda: [-20.0, -10.0, 10.0, 20.0])
+    # Pixel noise during identification (px); negative: the sensor's noise.
+    noise_px: float = -1.0
+    # Seed of the identification pixel noise.
+    seed: int = 1
+    # Time to reach a trial pose (s) and to settle there before the capture (s).
+    move_s: float = 0.6
+    settle_s: float = 0.4
+    # Reuse a cached model identified with the same rig, arm, tool and settings.
+    cache: bool = True
+
+
+@dataclass
 class ControllerConfig:
     # Controller block by name (see `projservo_drake.systems.controllers`).
     name: str = "stacked_pinv_calibrated"
@@ -129,6 +149,7 @@ class Scenario:
     rig: RigConfig = field(default_factory=RigConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
+    identification: IdentificationConfig = field(default_factory=IdentificationConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     arm_interface: ArmInterfaceConfig = field(default_factory=ArmInterfaceConfig)
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
@@ -319,6 +340,20 @@ def validate(s: Scenario) -> None:
     )
     _check(len(g.translation) == 3, "task.goal.translation", "needs 3 numbers")
     _check(g.frame in ("rig", "world"), "task.goal.frame", "must be 'rig' or 'world'")
+    i = s.identification
+    _check(
+        not i.model or Path(i.model).is_file(),
+        "identification.model",
+        f"model file not found: {i.model}",
+    )
+    _check(len(i.home_q_deg) in (0, 6), "identification.home_q_deg", "needs 0 or 6 angles")
+    _check(
+        len(i.trial_angles_deg) >= 1
+        and all(_finite(a) and 0 < abs(a) < 90 for a in i.trial_angles_deg),
+        "identification.trial_angles_deg",
+        "needs nonzero angles with |angle| < 90 deg",
+    )
+    _check(i.move_s > 0 and i.settle_s >= 0, "identification.move_s", "must be > 0")
     c = s.controller
     _check(
         c.name in CONTROLLERS,

@@ -38,6 +38,8 @@ def run_scenario(
     from pydrake.systems.analysis import Simulator
 
     from projservo_drake.diagram import build_closed_loop, initialize_context
+    from projservo_drake.identify import projective_model_for
+    from projservo_drake.systems.controllers import CONTROLLERS
 
     out = Path(out_dir) if out_dir is not None else None
     name = scenario.controller.name
@@ -45,7 +47,10 @@ def run_scenario(
         from pydrake.geometry import Meshcat
 
         meshcat = Meshcat()
-    loop = build_closed_loop(scenario, meshcat=meshcat)
+    model, model_source = None, None
+    if CONTROLLERS[name].needs_projective_model:
+        model, model_source = projective_model_for(scenario, progress=progress)
+    loop = build_closed_loop(scenario, meshcat=meshcat, projective_model=model)
     diagram = loop.diagram
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
@@ -66,6 +71,11 @@ def run_scenario(
         failed = e
     wall = time.perf_counter() - t_wall
     metrics = _collect(loop, context, scenario, wall, failed is not None, out)
+    if model is not None:
+        metrics["projective_model"] = {"source": model_source, **_model_summary(model)}
+        if out is not None:
+            model.save(out / "projective_model.npz")
+            _write_json(out / "metrics.json", metrics)
     if loop.visualizer is not None and html is not None:
         loop.visualizer.StopRecording()
         loop.visualizer.PublishRecording()
@@ -75,6 +85,11 @@ def run_scenario(
             (out / "error.txt").write_text("".join(traceback.format_exception(failed)))
         raise failed
     return metrics
+
+
+def _model_summary(model) -> dict:
+    keys = ("rms_px", "noise_estimate_px", "n_trials")
+    return {k: model.summary.get(k) for k in keys if k in model.summary}
 
 
 def _advance(simulator, duration: float, progress: bool) -> None:

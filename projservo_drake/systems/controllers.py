@@ -25,6 +25,15 @@ import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from projservo_drake.control.classical import (
+    blockwise_pinv_law,
+    euclidean_points_law,
+    euclidean_triangulate,
+    pbvs_law,
+    pose_error,
+    rigid_registration,
+    stacked_pinv_law,
+)
 from projservo_drake.observations import StereoObservation, observation_size, unpack_observation
 from projservo_drake.status import ControlFault, ControllerStatus
 
@@ -62,6 +71,8 @@ class ControllerBlock(LeafSystem):
     default_gains: dict = {}
     #: whether the block needs the calibrated cameras / Drake kinematics
     calibrated = False
+    #: whether the block needs the identified projective model
+    needs_projective_model = False
 
     def __init__(self, *, setup: ControllerSetup, config, n_joints: int = 6):
         super().__init__()
@@ -107,7 +118,8 @@ class ControllerBlock(LeafSystem):
 
     # -- to be provided by each law -------------------------------------------------
     def compute(self, obs: StereoObservation, goal: StereoObservation, q: np.ndarray):
-        raise NotImplementedError
+        """The law: joint velocity (n,) from the observation, goal and joints."""
+        raise NotImplementedError(f"{type(self).__name__} must implement compute()")
 
     # -- shared machinery -------------------------------------------------------------
     def limit_speed(self, qdot: np.ndarray) -> np.ndarray:
@@ -162,19 +174,83 @@ def stack_valid_rows(obs: StereoObservation, goal: StereoObservation):
     return obs.valid1 & goal.valid1, obs.valid2 & goal.valid2
 
 
-class StackedPinvCalibrated(ControllerBlock):
-    """Classical stereo IBVS, calibrated: pseudo-inverse of stacked image Jacobians.
+class ProjectiveImageLaw(ControllerBlock):
+    """Base of image-based laws on the identified projective kinematics.
 
-    ``qdot = -lambda * pinv(J) (s - s*)`` with ``s`` the pixels of every marker
-    seen in both the current and the goal image of each camera, and ``J`` the
-    stacked (2 K x 6) image Jacobian computed from the calibrated cameras and
-    Drake's kinematics of the arm model at the measured joint positions. A
-    comparison law (the paper's section 6, law (a), with calibration).
-
-    Gains: ``lambda`` (1/s). Needs at least 4 marker observations.
+    The image Jacobians of every modelled marker come from the projective
+    model alone (paper [12]-[13]): points ``M(q) = H̄(q) M_home`` at the
+    measured joints, operators at Q [25], and the identified cameras. No
+    Euclidean calibration is used, so the comparison with the direct laws is
+    fair. Gains: ``lambda`` (1/s).
     """
 
-    name = "stacked_pinv_calibrated"
+    default_gains = {"lambda": 0.5}
+    needs_projective_model = True
+    min_points = 4
+
+    def __init__(self, *, setup: ControllerSetup, config, **kw):
+        super().__init__(setup=setup, config=config, **kw)
+        if setup.projective_model is None:
+            raise ValueError(f"{self.name} needs an identified projective model")
+        self._model = setup.projective_model
+        self._modelled = np.all(np.isfinite(self._model.M_home), axis=0)
+
+    def image_rows(self, obs, goal, q):
+        """[(J_c (2 K_c, n), e_c (2 K_c,))] for camera 1 and camera 2."""
+        from projservo_drake.projective.kinematics import image_jacobians, point_jacobians
+
+        H_bar, ops = self._model.kinematics.forward_and_operators(q)
+        use1, use2 = stack_valid_rows(obs, goal)
+        use1, use2 = use1 & self._modelled, use2 & self._modelled
+        if np.count_nonzero(use1) + np.count_nonzero(use2) < self.min_points:
+            raise ControlFault(ControllerStatus.MARKERS_MISSING)
+        M = H_bar @ self._model.M_home[:, self._modelled]
+        J_M = point_jacobians(ops, M)
+        index = np.cumsum(self._modelled) - 1
+        out = []
+        for P, use, m, g in (
+            (self._model.stereo.P1, use1, obs.m1, goal.m1),
+            (self._model.stereo.P2, use2, obs.m2, goal.m2),
+        ):
+            k = index[use]
+            J = image_jacobians(P, M[:, k], J_M[k]).reshape(-1, self._n)
+            out.append((J, (m[:, use] - g[:, use]).T.ravel()))
+        return out
+
+
+class StackedPinv(ProjectiveImageLaw):
+    """Stereo IBVS: pseudo-inverse of both cameras' stacked image Jacobians.
+
+    The paper's classical law (a), on the identified projective kinematics.
+    """
+
+    name = "stacked_pinv"
+
+    def compute(self, obs, goal, q):
+        (J1, e1), (J2, e2) = self.image_rows(obs, goal, q)
+        return stacked_pinv_law(np.vstack([J1, J2]), np.concatenate([e1, e2]), self.gains["lambda"])
+
+
+class BlockwisePinv(ProjectiveImageLaw):
+    """Stereo IBVS, block-wise: the mean of the two monocular pseudo-inverse laws.
+
+    The paper's classical law (b), on the identified projective kinematics.
+    """
+
+    name = "blockwise_pinv"
+
+    def compute(self, obs, goal, q):
+        return blockwise_pinv_law(self.image_rows(obs, goal, q), self.gains["lambda"])
+
+
+class CalibratedLaw(ControllerBlock):
+    """Base of the laws that may use the calibrated rig and the arm's CAD model.
+
+    They use the cameras' calibration and Drake's kinematics of the arm model
+    at the measured joints (a calibrated robot), as the paper's law (c) and the
+    usual calibrated peers do. Gains: ``lambda`` (1/s).
+    """
+
     default_gains = {"lambda": 0.5}
     calibrated = True
     min_points = 4
@@ -188,40 +264,140 @@ class StackedPinvCalibrated(ControllerBlock):
         self._plant, self._tool_body, self._geom = kinematic_plant(setup.scenario)
         self._ctx = self._plant.CreateDefaultContext()
 
-    def compute(self, obs, goal, q):
-        use1, use2 = stack_valid_rows(obs, goal)
-        if np.count_nonzero(use1) + np.count_nonzero(use2) < self.min_points:
-            raise ControlFault(ControllerStatus.MARKERS_MISSING)
+    def marker_kinematics(self, q):
+        """Model marker positions p_W (3, N), Jacobians Jv (N, 3, n), tool pose X_WT."""
         plant, ctx = self._plant, self._ctx
         plant.SetPositions(ctx, q)
-        frame_T = self._tool_body.body_frame()
         X_WT = plant.EvalBodyPoseInWorld(ctx, self._tool_body).GetAsMatrix4()
         p_W = X_WT[:3, :3] @ self._geom.p_TM + X_WT[:3, 3:4]
         Jv = plant.CalcJacobianTranslationalVelocity(
             ctx,
             JacobianWrtVariable.kV,
-            frame_T,
+            self._tool_body.body_frame(),
             self._geom.p_TM,
             plant.world_frame(),
             plant.world_frame(),
         ).reshape(-1, 3, self._n)
-        rows, errs = [], []
-        for cam, use, m, g in (
-            (self.setup.cameras[0], use1, obs.m1, goal.m1),
-            (self.setup.cameras[1], use2, obs.m2, goal.m2),
-        ):
-            if not np.any(use):
+        return p_W, Jv, X_WT
+
+    def spatial_jacobian(self, q, p_T):
+        """(6, n) Jacobian of [w; v] of the tool point p_T (tool frame), world frame."""
+        plant, ctx = self._plant, self._ctx
+        plant.SetPositions(ctx, q)
+        return plant.CalcJacobianSpatialVelocity(
+            ctx,
+            JacobianWrtVariable.kV,
+            self._tool_body.body_frame(),
+            np.asarray(p_T, float),
+            plant.world_frame(),
+            plant.world_frame(),
+        )
+
+    def calibrated_image_rows(self, obs, goal, q, cameras=(0, 1)):
+        use = stack_valid_rows(obs, goal)
+        if sum(np.count_nonzero(use[c]) for c in cameras) < self.min_points:
+            raise ControlFault(ControllerStatus.MARKERS_MISSING)
+        p_W, Jv, _ = self.marker_kinematics(q)
+        rows = []
+        for c in cameras:
+            u = use[c]
+            if not np.any(u):
                 continue
-            Jp = cam.pixel_jacobian(p_W[:, use])  # (K, 2, 3)
-            rows.append((Jp @ Jv[use]).reshape(-1, self._n))
-            errs.append((m[:, use] - g[:, use]).T.ravel())
-        J = np.vstack(rows)
-        e = np.concatenate(errs)
-        return -self.gains["lambda"] * (np.linalg.pinv(J, rcond=1e-6) @ e)
+            cam = self.setup.cameras[c]
+            m, g = (obs.m1, goal.m1) if c == 0 else (obs.m2, goal.m2)
+            J = (cam.pixel_jacobian(p_W[:, u]) @ Jv[u]).reshape(-1, self._n)
+            rows.append((J, (m[:, u] - g[:, u]).T.ravel()))
+        return rows
+
+    def triangulated(self, obs):
+        """(3, N) calibrated triangulation of the markers seen by both cameras, mask."""
+        both = obs.valid_both
+        if np.count_nonzero(both) < 3:
+            raise ControlFault(ControllerStatus.MARKERS_MISSING)
+        X = np.full((3, obs.n_markers), np.nan)
+        c1, c2 = self.setup.cameras
+        X[:, both] = euclidean_triangulate(c1.P, c2.P, obs.m1[:, both], obs.m2[:, both])
+        return X, both
+
+
+class StackedPinvCalibrated(CalibratedLaw):
+    """Classical stereo IBVS, calibrated: pseudo-inverse of stacked image Jacobians.
+
+    ``qdot = -lambda * pinv(J) (s - s*)`` with ``s`` the pixels of every marker
+    seen in both the current and the goal image of each camera, and ``J`` the
+    stacked (2 K x 6) image Jacobian computed from the calibrated cameras and
+    Drake's kinematics of the arm model at the measured joint positions. A
+    calibrated reference for the paper's law (a).
+    """
+
+    name = "stacked_pinv_calibrated"
+
+    def compute(self, obs, goal, q):
+        rows = self.calibrated_image_rows(obs, goal, q)
+        J = np.vstack([r[0] for r in rows])
+        e = np.concatenate([r[1] for r in rows])
+        return stacked_pinv_law(J, e, self.gains["lambda"])
+
+
+class MonoIBVS(CalibratedLaw):
+    """Monocular IBVS of points with the current interaction matrix (camera 1).
+
+    The classical law of ViSP's and Corke's toolboxes, eye-to-hand: the image
+    Jacobian of each point uses its current depth (from the calibrated model),
+    ``qdot = -lambda pinv(L_s cVe eJe) (s - s*)``.
+    """
+
+    name = "mono_ibvs"
+
+    def compute(self, obs, goal, q):
+        ((J, e),) = self.calibrated_image_rows(obs, goal, q, cameras=(0,))
+        return stacked_pinv_law(J, e, self.gains["lambda"])
+
+
+class EuclideanPoints(CalibratedLaw):
+    """Servoing of Euclidean 3D points triangulated by the calibrated rig.
+
+    The paper's classical law (c): ``qdot = -lambda pinv(J_X) (X - X*)``.
+    """
+
+    name = "euclidean_points"
+
+    def compute(self, obs, goal, q):
+        X, both = self.triangulated(obs)
+        Xg, both_g = self.triangulated(goal)
+        use = both & both_g
+        if np.count_nonzero(use) < 3:
+            raise ControlFault(ControllerStatus.MARKERS_MISSING)
+        _, Jv, _ = self.marker_kinematics(q)
+        return euclidean_points_law(X[:, use], Xg[:, use], Jv[use], self.gains["lambda"])
+
+
+class PBVS(CalibratedLaw):
+    """Pose-based servoing: the tool pose from calibrated stereo, straight to the goal.
+
+    The tool pose is registered (Kabsch) from the triangulated markers to the
+    tool's marker model; the error is the rotation vector and the translation
+    of the face centre, each decaying at ``lambda``.
+    """
+
+    name = "pbvs"
+
+    def compute(self, obs, goal, q):
+        X, both = self.triangulated(obs)
+        Xg, both_g = self.triangulated(goal)
+        if np.count_nonzero(both) < 3 or np.count_nonzero(both_g) < 3:
+            raise ControlFault(ControllerStatus.MARKERS_MISSING)
+        p_TM, X_TF = self._geom.p_TM, self._geom.X_TF
+        R, t = rigid_registration(p_TM[:, both], X[:, both])
+        Rg, tg = rigid_registration(p_TM[:, both_g], Xg[:, both_g])
+        c_T = X_TF[:3, 3]
+        err = pose_error(R, R @ c_T + t, Rg, Rg @ c_T + tg)
+        return pbvs_law(err, self.spatial_jacobian(q, c_T), self.gains["lambda"])
 
 
 CONTROLLERS: dict[str, type] = {
-    StackedPinvCalibrated.name: StackedPinvCalibrated,
+    cls.name: cls
+    for cls in (StackedPinv, BlockwisePinv, StackedPinvCalibrated, MonoIBVS, EuclideanPoints, PBVS)
 }
 
 

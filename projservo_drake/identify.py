@@ -1,0 +1,228 @@
+"""On-site projective identification of the arm ("self-calibration").
+
+The paper's identification (section 2, [7]-[9]), run in the simulated world:
+from the home configuration Q0 the arm moves one joint at a time through the
+trial angles (both signs), settles, and the stereo sensor captures the markers;
+:func:`projservo_drake.projective.identification.identify_arm` then estimates
+the cameras' projective frame and the six joint operators from those pixels
+alone. The trial angles given to the estimator are the joint encoders' readings
+at capture time (what a real arm reports), not the commanded angles.
+
+Models are cached, keyed by the rig, the model files, the tool, the home
+configuration and the identification settings.
+"""
+
+import hashlib
+import json
+import os
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from projservo_drake.errors import ScenarioError
+from projservo_drake.projective.identification import (
+    HomeObservation,
+    ProjectiveArmModel,
+    TrialObservation,
+    identify_arm,
+)
+from projservo_drake.projective.stereo import ProjectiveError
+from projservo_drake.scenario import Scenario, resolve_model_path
+
+
+def home_configuration(scenario: Scenario) -> np.ndarray:
+    i = scenario.identification
+    return np.radians(i.home_q_deg if i.home_q_deg else scenario.task.start_q_deg)
+
+
+def identification_noise(scenario: Scenario) -> float:
+    n = scenario.identification.noise_px
+    return scenario.sensor.noise_px if n < 0 else n
+
+
+def trial_schedule(scenario: Scenario):
+    """[(joint, target angle offset rad)] in the order they are visited."""
+    angles = np.radians(scenario.identification.trial_angles_deg)
+    return [(j, float(a)) for j in range(6) for a in angles]
+
+
+def collect_trials(scenario: Scenario, *, progress: bool = False):
+    """Simulates the trial motions; returns (home, trials, q_home).
+
+    The arm follows a smooth joint trajectory (cubic, zero end velocities)
+    through home -> each trial pose of joint 1 -> home -> joint 2 ..., holding
+    each pose ``settle_s`` before the capture; the sensor has no latency here.
+    """
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.controllers import InverseDynamicsController
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from projservo_drake.observations import unpack_observation
+    from projservo_drake.systems.sensors import IdealStereoSensor
+    from projservo_drake.world import build_world
+
+    i = scenario.identification
+    q_home = home_configuration(scenario)
+    builder = DiagramBuilder()
+    world = build_world(builder, scenario)
+    plant = world.plant
+    rate = scenario.sensor.rate_hz
+    period = 1.0 / rate
+
+    # Waypoints: (time, q) with a hold at each; capture times at hold ends.
+    times, qs, captures = [0.0], [q_home], []
+    t = i.settle_s + period
+    times.append(t)
+    qs.append(q_home)
+    captures.append((t, None, 0.0))
+    schedule = trial_schedule(scenario)
+    for k, (j, a) in enumerate(schedule):
+        q = q_home.copy()
+        q[j] += a
+        t += i.move_s
+        times.append(t)
+        qs.append(q)
+        t += i.settle_s + period
+        times.append(t)
+        qs.append(q)
+        captures.append((t, j, a))
+        last_of_joint = k + 1 == len(schedule) or schedule[k + 1][0] != j
+        if last_of_joint:
+            t += i.move_s
+            times.append(t)
+            qs.append(q_home)
+    lower, upper = world.q_lower, world.q_upper
+    Q = np.array(qs).T
+    if np.any(Q < lower[:, None]) or np.any(Q > upper[:, None]):
+        raise ScenarioError(
+            "identification.trial_angles_deg: a trial pose leaves the joint limits"
+        )
+    traj = PiecewisePolynomial.CubicShapePreserving(times, Q, zero_end_point_derivatives=True)
+    src = builder.AddSystem(TrajectorySource(traj, output_derivative_order=1))
+    a = scenario.arm_interface
+    n = plant.num_positions()
+    idc = builder.AddSystem(
+        InverseDynamicsController(plant, np.full(n, a.kp), np.full(n, a.ki), np.full(n, a.kd), False)
+    )
+    builder.Connect(src.get_output_port(), idc.get_input_port_desired_state())
+    builder.Connect(plant.get_state_output_port(world.arm), idc.get_input_port_estimated_state())
+    builder.Connect(idc.get_output_port_control(), plant.get_actuation_input_port(world.arm))
+    sensor = builder.AddSystem(
+        IdealStereoSensor(
+            cameras=world.cameras,
+            tool=world.tool,
+            tool_body_index=world.tool_body.index(),
+            rate_hz=rate,
+            latency_frames=0,
+            noise_px=identification_noise(scenario),
+            seed=i.seed,
+        )
+    )
+    builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port(0))
+    obs_log = LogVectorOutput(sensor.get_output_port(0), builder, period)
+    q_log = LogVectorOutput(plant.get_state_output_port(world.arm), builder, period)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    plant.SetPositions(plant.GetMyMutableContextFromRoot(ctx), q_home)
+    sim.Initialize()
+    end = times[-1] + period
+    if progress:
+        from tqdm import tqdm
+
+        with tqdm(total=len(captures), desc="trial motions", unit="pose") as bar:
+            done = 0
+            for tc, _, _ in captures:
+                sim.AdvanceTo(tc + 0.5 * period)
+                bar.update(1)
+                done += 1
+            sim.AdvanceTo(end)
+    else:
+        sim.AdvanceTo(end)
+    olog = obs_log.FindLog(ctx)
+    qlog = q_log.FindLog(ctx)
+    N = world.tool.n_markers
+    obs_t = olog.sample_times()
+    obs_data = olog.data()
+    home, trials = None, []
+    for tc, j, _ in captures:
+        # The newest frame captured at or before the end of the hold.
+        k = int(np.searchsorted(obs_t, tc + 1e-9)) - 1
+        o = unpack_observation(obs_data[:, k], N)
+        kq = int(np.argmin(np.abs(qlog.sample_times() - o.t_capture)))
+        q_meas = qlog.data()[:n, kq]
+        if j is None:
+            home = HomeObservation(o.m1, o.m2, o.valid1, o.valid2)
+        else:
+            angle = float(q_meas[j] - q_home[j])
+            trials.append(TrialObservation(j, angle, o.m1, o.m2, o.valid1, o.valid2))
+    return home, trials, q_home
+
+
+def _file_digest(uri: str) -> str:
+    return hashlib.sha256(resolve_model_path(uri).read_bytes()).hexdigest()
+
+
+def cache_key(scenario: Scenario) -> str:
+    """Hash of everything the identified model depends on."""
+    i = scenario.identification
+    data = {
+        "rig": asdict(scenario.rig),
+        "arm": _file_digest(scenario.models.arm),
+        "tool": _file_digest(scenario.models.tool),
+        "models": asdict(scenario.models),
+        "home_q": np.round(home_configuration(scenario), 12).tolist(),
+        "trial_angles_deg": list(i.trial_angles_deg),
+        "noise_px": identification_noise(scenario),
+        "seed": i.seed,
+        "move_s": i.move_s,
+        "settle_s": i.settle_s,
+        "rate_hz": scenario.sensor.rate_hz,
+        "arm_interface": asdict(scenario.arm_interface),
+        "plant_step_s": scenario.plant_step_s,
+        "version": 1,
+    }
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("PROJSERVO_CACHE") or Path.home() / ".cache" / "projservo_drake"
+    return Path(root) / "models"
+
+
+def identify(scenario: Scenario, *, progress: bool = False) -> ProjectiveArmModel:
+    """Runs the trial motions and the estimation; raises ScenarioError on failure."""
+    home, trials, q_home = collect_trials(scenario, progress=progress)
+    try:
+        return identify_arm(home=home, trials=trials, q_home=q_home)
+    except ProjectiveError as e:
+        raise ScenarioError(f"identification: {e}") from None
+
+
+def projective_model_for(scenario: Scenario, *, progress: bool = False):
+    """The scenario's projective arm model: loaded, cached or identified now.
+
+    Returns (model, source) with source one of "file", "cache", "identified".
+    """
+    i = scenario.identification
+    if i.model:
+        try:
+            return ProjectiveArmModel.load(i.model), "file"
+        except (OSError, KeyError, ValueError) as e:
+            raise ScenarioError(f"identification.model: cannot load {i.model}: {e}") from None
+    path = cache_dir() / f"{cache_key(scenario)}.npz"
+    if i.cache and path.is_file():
+        try:
+            return ProjectiveArmModel.load(path), "cache"
+        except (OSError, KeyError, ValueError):
+            path.unlink(missing_ok=True)
+    model = identify(scenario, progress=progress)
+    if i.cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        model.save(tmp)
+        tmp.replace(path)
+    return model, "identified"

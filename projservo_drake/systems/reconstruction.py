@@ -1,0 +1,53 @@
+"""ProjectiveReconstruction: pixels in, oriented projective points out.
+
+Wraps :meth:`projservo_drake.projective.stereo.ProjectiveStereo.triangulate`
+(paper [1]; notes section 1) with the identified, uncalibrated cameras: no
+Euclidean calibration is used.
+"""
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from projservo_drake.observations import (
+    observation_size,
+    pack_points,
+    points_size,
+    unpack_observation,
+)
+
+
+class ProjectiveReconstruction(LeafSystem):
+    """Triangulates every marker seen by both cameras.
+
+    Input ``observations``: (6 N + 1,) stereo observation.
+    Output ``points``: (5 N + 1,) ``[M (4 N, marker-major), valid (N), t_capture]``
+    with ``M`` the oriented projective points (first camera's depth scale > 0)
+    in the identified frame; a marker not seen by both cameras is invalid.
+    The output depends on the input only (the sensor holds it between frames).
+    """
+
+    def __init__(self, *, stereo, n_markers: int):
+        super().__init__()
+        self._stereo = stereo
+        self._n = n_markers
+        self._in = self.DeclareVectorInputPort("observations", observation_size(n_markers))
+        self.DeclareVectorOutputPort(
+            "points",
+            BasicVector(points_size(n_markers)),
+            self._calc,
+            prerequisites_of_calc={self.input_port_ticket(self._in.get_index())},
+        )
+
+    def _calc(self, context, output):
+        obs = unpack_observation(self._in.Eval(context), self._n)
+        output.SetFromVector(reconstruct(self._stereo, obs))
+
+
+def reconstruct(stereo, obs) -> np.ndarray:
+    """Packed points of a stereo observation (see ProjectiveReconstruction)."""
+    valid = obs.valid_both
+    M = np.full((4, obs.n_markers), np.nan)
+    if valid.any():
+        M[:, valid] = stereo.triangulate(obs.m1[:, valid], obs.m2[:, valid])
+    valid = valid & np.all(np.isfinite(M), axis=0)
+    return pack_points(M, valid, obs.t_capture)
