@@ -136,6 +136,10 @@ def _collect(loop, context, scenario, wall, failed, out) -> dict:
             q_start=loop.q_start,
             q_goal=loop.q_goal,
             on_face=loop.world.tool.on_face,
+            X_WT_start=loop.X_WT_start,
+            X_WT_goal=loop.X_WT_goal,
+            X_TF=loop.world.tool.X_TF,
+            image_size=np.array([scenario.rig.width, scenario.rig.height]),
             **{f"monitor_{k}": v for k, v in cols.items()},
         )
         _write_json(out / "metrics.json", metrics)

@@ -26,6 +26,7 @@ class MonitorLayout:
             ("q", n_joints),
             ("command", n_joints),
             ("centre", 3),
+            ("tool_rotation", 9),  # R_WT, row-major
             ("centre_deviation_m", 1),
             ("true_px", 4 * n_markers),  # u1, v1, u2, v2 (N each)
             ("controller_status", 1),
@@ -136,6 +137,7 @@ class GroundTruthMonitor(LeafSystem):
         y[L["q"]] = x[: self._n]
         y[L["command"]] = np.nan_to_num(cmd)
         y[L["centre"]] = centre
+        y[L["tool_rotation"]] = X_WT[:3, :3].ravel()
         y[L["centre_deviation_m"]] = point_segment_distance(centre, self._c0, self._c1)
         y[L["true_px"]] = np.nan_to_num(np.concatenate([px[0].ravel(), px[1].ravel()]), nan=-1e6)
         y[L["controller_status"]] = status[0]

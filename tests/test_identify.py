@@ -1,0 +1,118 @@
+"""On-site identification in the simulated world, checked against Drake's ground truth."""
+
+import os
+
+import numpy as np
+import pytest
+
+from projservo_drake.analysis.ground_truth import (
+    euclidean_joint_operators,
+    evaluate_model,
+    true_projective_frame,
+)
+from projservo_drake.identify import cache_key, identify, projective_model_for
+from projservo_drake.observations import pack_observation, unpack_points
+from projservo_drake.scenario import load_scenario
+from projservo_drake.systems.reconstruction import reconstruct
+from projservo_drake.world import cameras_of, kinematic_plant, marker_positions, tool_pose
+from projservo_drake.observations import unpack_observation
+
+ROLL180 = os.path.join(os.path.dirname(__file__), "..", "diagrams", "roll180.yaml")
+
+
+@pytest.fixture(scope="module")
+def noiseless():
+    s = load_scenario(ROLL180, overrides=["sensor.noise_px=0", "identification.cache=false"])
+    return s, identify(s)
+
+
+def test_identified_operators_match_drake_joint_axes(noiseless):
+    s, model = noiseless
+    gt = evaluate_model(model, s, n_configs=20)
+    assert gt["operator_error"] < 2e-3, gt
+    assert gt["prediction_rms_px"] < 0.02, gt
+
+
+def test_projective_forward_kinematics_predicts_pixels(noiseless):
+    s, model = noiseless
+    plant, tool_body, tool = kinematic_plant(s)
+    ctx = plant.CreateDefaultContext()
+    cams = cameras_of(s)[:2]
+    q = model.kinematics.q_home + np.radians([15, -10, 12, -25, 20, 30])
+    plant.SetPositions(ctx, q)
+    p_W = marker_positions(tool_pose(plant, ctx, tool_body), tool)
+    for cam, m in zip(cams, model.predict_pixels(q)):
+        np.testing.assert_allclose(m, cam.project(p_W)[0], atol=0.05)
+
+
+def test_reconstruction_is_the_true_points_through_the_projective_frame(noiseless):
+    """M ~ H_PE^-1 (X, 1) with a positive scale for every marker."""
+    s, model = noiseless
+    plant, tool_body, tool = kinematic_plant(s)
+    ctx = plant.CreateDefaultContext()
+    cams = cameras_of(s)[:2]
+    H_PE = true_projective_frame(model.stereo.P1, model.stereo.P2, cams)
+    q = model.kinematics.q_home + np.radians([5, 5, -5, 10, -10, 20])
+    plant.SetPositions(ctx, q)
+    p_W = marker_positions(tool_pose(plant, ctx, tool_body), tool)
+    (uv1, _), (uv2, _) = [cam.project(p_W) for cam in cams]
+    obs = unpack_observation(pack_observation(uv1, uv2, np.ones(8), np.ones(8), 0.0), 8)
+    M, valid, _ = unpack_points(reconstruct(model.stereo, obs), 8)
+    assert valid.all()
+    E = H_PE @ M
+    scale = E[3]
+    assert np.all(scale > 0)
+    # 0.3 mm: the noise-free model still carries the bundle adjustment residual.
+    np.testing.assert_allclose(E[:3] / scale, p_W, atol=3e-4)
+
+
+def test_operators_of_a_known_twist_are_conjugated_exactly():
+    """The ground-truth operator builder itself: exp(theta T) rotates about the joint axis."""
+    from scipy.linalg import expm
+
+    s = load_scenario(ROLL180)
+    plant, tool_body, tool = kinematic_plant(s)
+    ctx = plant.CreateDefaultContext()
+    q0 = np.radians(s.task.start_q_deg)
+    plant.SetPositions(ctx, q0)
+    from pydrake.multibody.tree import JointIndex
+
+    joints = [plant.get_joint(JointIndex(i)) for i in range(plant.num_joints())]
+    joints = [j for j in joints if j.num_positions() == 1]
+    T = euclidean_joint_operators(plant, ctx, joints)
+    p0 = marker_positions(tool_pose(plant, ctx, tool_body), tool)
+    for j in range(6):
+        dq = np.zeros(6)
+        dq[j] = 0.3
+        plant.SetPositions(ctx, q0 + dq)
+        p1 = marker_positions(tool_pose(plant, ctx, tool_body), tool)
+        pred = expm(0.3 * T[j]) @ np.vstack([p0, np.ones(8)])
+        np.testing.assert_allclose(pred[:3], p1, atol=1e-9)
+
+
+def test_model_cache_is_keyed_by_rig_and_settings(tmp_path, monkeypatch):
+    monkeypatch.setenv("PROJSERVO_CACHE", str(tmp_path))
+    s = load_scenario(ROLL180, overrides=["identification.trial_angles_deg=[-10, 10]"])
+    other = load_scenario(
+        ROLL180, overrides=["identification.trial_angles_deg=[-10, 10]", "rig.baseline=0.35"]
+    )
+    assert cache_key(s) != cache_key(other)
+    assert cache_key(s) == cache_key(
+        load_scenario(
+            ROLL180, overrides=["identification.trial_angles_deg=[-10, 10]", "duration_s=3"]
+        )
+    )
+    m1, src1 = projective_model_for(s)
+    m2, src2 = projective_model_for(s)
+    assert (src1, src2) == ("identified", "cache")
+    np.testing.assert_array_equal(m1.H_hat, m2.H_hat)
+
+
+def test_saved_model_is_used_by_name(tmp_path, noiseless):
+    s, model = noiseless
+    path = tmp_path / "m.npz"
+    model.save(path)
+    named = load_scenario(ROLL180, overrides=[f"identification.model={path}"])
+    loaded, source = projective_model_for(named)
+    assert source == "file"
+    np.testing.assert_array_equal(loaded.H_hat, model.H_hat)
