@@ -28,6 +28,7 @@ from pydrake.systems.primitives import (
     Multiplexer,
 )
 
+from projservo_drake.errors import ScenarioError
 from projservo_drake.observations import pack_observation
 from projservo_drake.scenario import Scenario
 from projservo_drake.systems.controllers import ControllerSetup, make_controller
@@ -101,7 +102,9 @@ def add_velocity_interface(builder, world: World, scenario: Scenario, command_po
     return integrator
 
 
-def build_closed_loop(scenario: Scenario, *, meshcat=None, projective_model=None) -> ClosedLoop:
+def build_closed_loop(
+    scenario: Scenario, *, meshcat=None, projective_model=None, save_images=None
+) -> ClosedLoop:
     """Builds the closed loop of ``scenario`` (raises ScenarioError on bad input)."""
     builder = DiagramBuilder()
     world = build_world(builder, scenario)
@@ -114,19 +117,26 @@ def build_closed_loop(scenario: Scenario, *, meshcat=None, projective_model=None
     X_WT_start = plant.EvalBodyPoseInWorld(ctx, world.tool_body).GetAsMatrix4()
 
     s = scenario.sensor
-    sensor = builder.AddSystem(
-        IdealStereoSensor(
-            cameras=world.cameras,
-            tool=world.tool,
-            tool_body_index=world.tool_body.index(),
-            rate_hz=s.rate_hz,
-            latency_frames=s.latency_frames,
-            noise_px=s.noise_px,
-            seed=s.seed,
+    if s.kind == "rendered":
+        from projservo_drake.systems.rendered import add_rendered_sensor
+
+        sensor = add_rendered_sensor(builder, world, scenario, save_images=save_images)
+    else:
+        if save_images is not None:
+            raise ScenarioError("sensor.kind: --save-images needs a rendered sensor (kind: rendered)")
+        sensor = builder.AddSystem(
+            IdealStereoSensor(
+                cameras=world.cameras,
+                tool=world.tool,
+                tool_body_index=world.tool_body.index(),
+                rate_hz=s.rate_hz,
+                latency_frames=s.latency_frames,
+                noise_px=s.noise_px,
+                seed=s.seed,
+            )
         )
-    )
-    sensor.set_name("stereo_sensor")
-    builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port(0))
+        sensor.set_name("stereo_sensor")
+        builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port(0))
 
     reconstruction = None
     if projective_model is not None:

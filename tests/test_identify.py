@@ -11,11 +11,10 @@ from projservo_drake.analysis.ground_truth import (
     true_projective_frame,
 )
 from projservo_drake.identify import cache_key, identify, projective_model_for
-from projservo_drake.observations import pack_observation, unpack_points
+from projservo_drake.observations import pack_observation, unpack_observation, unpack_points
 from projservo_drake.scenario import load_scenario
 from projservo_drake.systems.reconstruction import reconstruct
 from projservo_drake.world import cameras_of, kinematic_plant, marker_positions, tool_pose
-from projservo_drake.observations import unpack_observation
 
 ROLL180 = os.path.join(os.path.dirname(__file__), "..", "diagrams", "roll180.yaml")
 

@@ -24,15 +24,18 @@ FACE_MARKERS = [
     (0.055, -0.015),
 ]
 OFF_FACE_MARKERS = [(0.035, 0.000, 0.050), (-0.030, -0.015, 0.040)]
+# Marker colours: fully saturated, hues 0, 60, 100, 150, 190, 230, 270, 310 deg,
+# at least 40 deg apart and away from the arm's orange (34 deg), so that the
+# rendered sensor's detector (projservo_drake.vision) tells them apart by hue.
 COLORS = [
     "1 0 0 1",
-    "0 1 0 1",
-    "0 0 1 1",
     "1 1 0 1",
-    "1 0 1 1",
-    "0 1 1 1",
-    "1 0.5 0 1",
+    "0.333 1 0 1",
+    "0 1 0.5 1",
+    "0 0.833 1 1",
+    "0 0.167 1 1",
     "0.5 0 1 1",
+    "1 0 0.833 1",
 ]
 
 
