@@ -24,6 +24,8 @@ task:
     axis: [0.0, 0.0, 1.0]
     frame: rig
     translation: [0.0, 0.0, 0.0]
+    # The goal images are the mean of 10 static frames (noise 0.5 px / sqrt(10)).
+    frames: 10
 controller:
   name: stacked_pinv_calibrated
   gains: {lambda: 0.5}

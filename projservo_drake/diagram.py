@@ -60,11 +60,22 @@ class ClosedLoop:
 
 
 def goal_images(scenario: Scenario, world: World, X_WT_goal) -> np.ndarray:
-    """The goal stereo observation: one capture of the markers at the goal."""
+    """The goal stereo observation: the mean of ``goal.frames`` captures at the goal.
+
+    The goal is shown to the rig as images (the arm, or a teacher, holds the
+    tool at the goal); averaging a few static frames is what a user would do
+    and keeps the target's pixel noise at ``noise_px / sqrt(frames)``.
+    """
     s = scenario.sensor
-    noise = s.noise_px if scenario.task.goal.noisy_goal_images else 0.0
+    g = scenario.task.goal
+    noise = s.noise_px if g.noisy_goal_images else 0.0
     rng = np.random.default_rng([s.seed, 2**31 - 1])
-    (uv1, v1), (uv2, v2) = capture(world.cameras, X_WT_goal, world.tool, noise, rng)
+    frames = [capture(world.cameras, X_WT_goal, world.tool, noise, rng) for _ in range(g.frames)]
+    (uv1, v1), (uv2, v2) = frames[0]
+    uv1 = np.mean([f[0][0] for f in frames], axis=0)
+    uv2 = np.mean([f[1][0] for f in frames], axis=0)
+    v1 = np.all([f[0][1] for f in frames], axis=0)
+    v2 = np.all([f[1][1] for f in frames], axis=0)
     return pack_observation(uv1, uv2, v1, v2, 0.0)
 
 
@@ -123,7 +134,9 @@ def build_closed_loop(
         sensor = add_rendered_sensor(builder, world, scenario, save_images=save_images)
     else:
         if save_images is not None:
-            raise ScenarioError("sensor.kind: --save-images needs a rendered sensor (kind: rendered)")
+            raise ScenarioError(
+                "sensor.kind: --save-images needs a rendered sensor (kind: rendered)"
+            )
         sensor = builder.AddSystem(
             IdealStereoSensor(
                 cameras=world.cameras,

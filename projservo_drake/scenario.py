@@ -80,6 +80,8 @@ class GoalConfig:
     frame: str = "rig"
     # Whether the goal images carry the sensor's pixel noise.
     noisy_goal_images: bool = True
+    # Number of static goal frames averaged into the goal images.
+    frames: int = 1
 
 
 @dataclass
@@ -325,7 +327,11 @@ def validate(s: Scenario) -> None:
     _check(_finite(r.focal_px) and r.focal_px > 0, "rig.focal_px", "must be > 0")
     _check(r.width >= 16 and r.height >= 16, "rig.width", "image must be at least 16x16")
     se = s.sensor
-    _check(se.kind in ("ideal",), "sensor.kind", f"unknown sensor '{se.kind}' (known: ideal)")
+    _check(
+        se.kind in ("ideal", "rendered"),
+        "sensor.kind",
+        f"unknown sensor '{se.kind}' (known: ideal, rendered)",
+    )
     _check(_finite(se.rate_hz) and se.rate_hz > 0, "sensor.rate_hz", "must be > 0")
     _check(se.latency_frames >= 0, "sensor.latency_frames", "must be >= 0")
     _check(_finite(se.noise_px) and se.noise_px >= 0, "sensor.noise_px", "must be >= 0")
@@ -340,6 +346,7 @@ def validate(s: Scenario) -> None:
     )
     _check(len(g.translation) == 3, "task.goal.translation", "needs 3 numbers")
     _check(g.frame in ("rig", "world"), "task.goal.frame", "must be 'rig' or 'world'")
+    _check(1 <= g.frames <= 1000, "task.goal.frames", "must be in [1, 1000]")
     i = s.identification
     _check(
         not i.model or Path(i.model).is_file(),

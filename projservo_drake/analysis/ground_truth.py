@@ -2,8 +2,9 @@
 
 For metrics, tests and benchmarks only: the loop never sees these.
 
-- :func:`true_projective_frame` finds ``H_PE`` (projective -> Euclidean) of an
-  identified stereo model from the true camera matrices;
+- :func:`workspace_projective_frame` and :func:`true_projective_frame` find
+  ``H_PE`` (projective -> Euclidean) of an identified model, over the
+  workspace points or from the true camera matrices;
 - :func:`euclidean_joint_operators` builds the se(3) operators ``T̂_j`` of the
   arm's joints from Drake's joint axes at a configuration;
 - :func:`evaluate_model` measures an identified model at held-out
@@ -88,27 +89,55 @@ def evaluate_model(model, scenario, *, n_configs: int = 50, spread_deg: float = 
     lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
     sq, count = 0.0, 0
     modelled = np.all(np.isfinite(model.M_home), axis=0)
+    recon, truth = [], []
     for _ in range(n_configs):
         q = np.clip(q_home + np.radians(rng.uniform(-spread_deg, spread_deg, 6)), lower, upper)
         plant.SetPositions(ctx, q)
         p_W = marker_positions(tool_pose(plant, ctx, tool_body), tool)
         pred = model.predict_pixels(q)
+        true_px = []
         for cam, m in zip(cams, pred):
             uv, depth = cam.project(p_W)
+            true_px.append(uv)
             use = cam.in_image(uv, depth) & modelled
             d = m[:, use] - uv[:, use]
             sq += float(np.sum(d * d))
             count += int(use.sum())
+        recon.append(model.stereo.triangulate(*true_px))
+        truth.append(p_W)
     plant.SetPositions(ctx, q_home)
-    H_PE = true_projective_frame(model.stereo.P1, model.stereo.P2, cams)
-    H_inv = np.linalg.inv(H_PE)
     T_hat = euclidean_joint_operators(plant, ctx, joints)
-    errs = [
-        relative_operator_error(model.kinematics.H_hat[j], H_inv @ T_hat[j] @ H_PE)
-        for j in range(len(joints))
-    ]
+    frames = {
+        "points": workspace_projective_frame(np.hstack(recon), np.hstack(truth)),
+        "cameras": true_projective_frame(model.stereo.P1, model.stereo.P2, cams),
+    }
+    errors = {}
+    for key, H_PE in frames.items():
+        H_inv = np.linalg.inv(H_PE)
+        errors[key] = [
+            relative_operator_error(model.kinematics.H_hat[j], H_inv @ T_hat[j] @ H_PE)
+            for j in range(len(joints))
+        ]
     return {
         "prediction_rms_px": float(np.sqrt(sq / max(count, 1) / 2.0)) if count else None,
-        "operator_error": float(np.mean(errs)),
-        "operator_errors": [float(e) for e in errs],
+        "operator_error": float(np.mean(errors["points"])),
+        "operator_errors": [float(e) for e in errors["points"]],
+        "operator_error_camera_frame": float(np.mean(errors["cameras"])),
     }
+
+
+def workspace_projective_frame(M, X) -> np.ndarray:
+    """H_PE (4, 4) with (X, 1) ~ H_PE M, fitted over workspace points by a 4D DLT.
+
+    M: (4, K) the model's reconstructions of exact pixels; X: (3, K) the true
+    positions. This is the frame the identified model lives in over the
+    workspace; the camera-fitted frame (:func:`true_projective_frame`) is
+    dominated by directions of the second camera that a small tool's
+    workspace does not constrain.
+    """
+    from projservo_drake.projective.identification import dlt_homography_4d
+
+    H = dlt_homography_4d(M, np.vstack([X, np.ones(X.shape[1])]))
+    if np.mean(H[3] @ M) < 0:  # oriented points map to positive multiples of (X, 1)
+        H = -H
+    return H
