@@ -128,7 +128,10 @@ def test_project_rotation_exact_and_noisy(seed):
     np.testing.assert_allclose(spectrum(P), [-1j, 0, 0, 1j], atol=1e-6)
     # First-order close, and the same sense of rotation.
     assert np.linalg.norm(P - R_hat) < 200 * np.linalg.norm(noise)
-    np.testing.assert_allclose(expm(0.7 * P), expm(0.7 * R_hat), atol=0.02)
+    # Relative (frames with large entries); the projection amplifies the noise
+    # up to ~50x (worst of 20000 seeds: 2.3 % here), a wrong sense gives ~100 %.
+    E, E_true = expm(0.7 * P), expm(0.7 * R_hat)
+    assert np.linalg.norm(E - E_true) < 0.05 * np.linalg.norm(E_true)
 
 
 @SETTINGS
