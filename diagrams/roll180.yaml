@@ -28,7 +28,16 @@ task:
     frames: 10
 controller:
   name: stacked_pinv_calibrated
-  gains: {lambda: 0.5}
+  # Gains of every block, so that --controller switches laws with their gains.
+  gains:
+    direct_two: {translation: 0.5, rotation: 0.5}
+    direct_three: {translation: 0.5, hinge: 0.5, planar: 0.5}
+    stacked_pinv: {lambda: 0.5}
+    blockwise_pinv: {lambda: 0.5}
+    stacked_pinv_calibrated: {lambda: 0.5}
+    euclidean_points: {lambda: 0.5}
+    mono_ibvs: {lambda: 0.5}
+    pbvs: {lambda: 0.5}
   joint_speed_limit_deg_s: 0.0
 duration_s: 20.0
 plant_step_s: 0.001

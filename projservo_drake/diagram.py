@@ -29,11 +29,12 @@ from pydrake.systems.primitives import (
 )
 
 from projservo_drake.errors import ScenarioError
-from projservo_drake.observations import pack_observation
+from projservo_drake.observations import pack_observation, unpack_observation
 from projservo_drake.scenario import Scenario
 from projservo_drake.systems.controllers import ControllerSetup, make_controller
+from projservo_drake.systems.generator import TrajectoryGenerator
 from projservo_drake.systems.monitor import GroundTruthMonitor
-from projservo_drake.systems.reconstruction import ProjectiveReconstruction
+from projservo_drake.systems.reconstruction import ProjectiveReconstruction, reconstruct
 from projservo_drake.systems.sensors import IdealStereoSensor, capture
 from projservo_drake.world import World, build_world, solve_goal_configuration
 
@@ -57,6 +58,8 @@ class ClosedLoop:
     goal_observation: np.ndarray
     visualizer: object = None
     reconstruction: object = None
+    generator: object = None
+    guidance_log: object = None
 
 
 def goal_images(scenario: Scenario, world: World, X_WT_goal) -> np.ndarray:
@@ -178,12 +181,44 @@ def build_closed_loop(
         make_controller(scenario.controller.name, setup=setup, config=scenario.controller)
     )
     controller.set_name(scenario.controller.name)
+    generator = None
+    if getattr(controller, "needs_generator", False):
+        generator = builder.AddSystem(
+            TrajectoryGenerator(
+                model=projective_model,
+                on_face=world.tool.on_face,
+                config=scenario.trajectory,
+                rate_hz=s.rate_hz,
+                offset_s=0.5 * scenario.controller.delay_s,
+            )
+        )
+        generator.set_name("trajectory_generator")
+        target = builder.AddSystem(
+            ConstantVectorSource(
+                reconstruct(
+                    projective_model.stereo, unpack_observation(goal_obs, world.tool.n_markers)
+                )
+            )
+        )
+        target.set_name("target_points")
+        builder.Connect(reconstruction.get_output_port(0), generator.GetInputPort("points"))
+        builder.Connect(target.get_output_port(), generator.GetInputPort("target_points"))
+        builder.Connect(
+            generator.GetOutputPort("guidance_object"), controller.GetInputPort("guidance")
+        )
     demux = builder.AddSystem(Demultiplexer([n, n]))
     demux.set_name("joint_positions")
     builder.Connect(plant.get_state_output_port(world.arm), demux.get_input_port(0))
     builder.Connect(sensor.GetOutputPort("observations"), controller.GetInputPort("observations"))
     builder.Connect(goal_src.get_output_port(), controller.GetInputPort("goal_observations"))
     builder.Connect(demux.get_output_port(0), controller.GetInputPort("joint_positions"))
+    guidance_log = None
+    if generator is not None:
+        builder.Connect(demux.get_output_port(0), generator.GetInputPort("joint_positions"))
+        guidance_log = LogVectorOutput(
+            generator.GetOutputPort("guidance"), builder, 1.0 / s.rate_hz
+        )
+        guidance_log.set_name("guidance_log")
 
     qdot = controller.GetOutputPort("joint_velocity_command")
     integrator = add_velocity_interface(builder, world, scenario, qdot)
@@ -238,6 +273,8 @@ def build_closed_loop(
         goal_observation=goal_obs,
         visualizer=visualizer,
         reconstruction=reconstruction,
+        generator=generator,
+        guidance_log=guidance_log,
     )
 
 

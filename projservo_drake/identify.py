@@ -97,15 +97,19 @@ def collect_trials(scenario: Scenario, *, progress: bool = False):
     lower, upper = world.q_lower, world.q_upper
     Q = np.array(qs).T
     if np.any(Q < lower[:, None]) or np.any(Q > upper[:, None]):
-        raise ScenarioError(
-            "identification.trial_angles_deg: a trial pose leaves the joint limits"
-        )
+        raise ScenarioError("identification.trial_angles_deg: a trial pose leaves the joint limits")
     traj = PiecewisePolynomial.CubicShapePreserving(times, Q, zero_end_point_derivatives=True)
     src = builder.AddSystem(TrajectorySource(traj, output_derivative_order=1))
     a = scenario.arm_interface
     n = plant.num_positions()
     idc = builder.AddSystem(
-        InverseDynamicsController(plant, np.full(n, a.kp), np.full(n, a.ki), np.full(n, a.kd), False)
+        InverseDynamicsController(
+            plant,
+            kp=np.full(n, a.kp),
+            ki=np.full(n, a.ki),
+            kd=np.full(n, a.kd),
+            has_reference_acceleration=False,
+        )
     )
     builder.Connect(src.get_output_port(), idc.get_input_port_desired_state())
     builder.Connect(plant.get_state_output_port(world.arm), idc.get_input_port_estimated_state())

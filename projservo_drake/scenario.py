@@ -112,11 +112,29 @@ class IdentificationConfig:
 
 
 @dataclass
+class TrajectoryConfig:
+    # Profile mu of the feed-forward reference: "exponential" or "linear".
+    profile: str = "exponential"
+    # Order: "simultaneous", "translation-first", "rotation-first", "planar-first".
+    order: str = "simultaneous"
+    # Time constant (exponential) or duration (linear) t* of the profile (s).
+    t_star_s: float = 2.0
+    # Feed-forward along the profile plus feed-back (true), or feed-back only.
+    feed_forward: bool = False
+    # Delay the translation or the hinge so that the face stays visible.
+    visibility_coupling: bool = True
+    # Marker used as the centre A_c; -1: the centroid of the face markers.
+    centre_marker: int = -1
+
+
+@dataclass
 class ControllerConfig:
     # Controller block by name (see `projservo_drake.systems.controllers`).
     name: str = "stacked_pinv_calibrated"
-    # Gains by name; each block documents the ones it reads.
-    gains: dict[str, float] = field(default_factory=dict)
+    # Gains per controller block, by the block's name, then by gain name (each
+    # block documents its gains; missing ones take the block's defaults), e.g.
+    # {direct_two: {translation: 0.5, rotation: 0.5}, stacked_pinv: {lambda: 0.5}}.
+    gains: dict[str, dict[str, float]] = field(default_factory=dict)
     # Joint-speed limit (deg/s) applied by uniform scaling; 0 = the arm's own limits.
     joint_speed_limit_deg_s: float = 0.0
     # Computation delay after the frame is delivered (s).
@@ -152,6 +170,7 @@ class Scenario:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
     identification: IdentificationConfig = field(default_factory=IdentificationConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     arm_interface: ArmInterfaceConfig = field(default_factory=ArmInterfaceConfig)
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
@@ -217,6 +236,11 @@ def _value_fits(t, value) -> bool:
     if origin is list:
         return isinstance(value, list) and all(map(number, value))
     if origin is dict:
+        inner = getattr(t, "__args__", (str, float))[1]
+        if getattr(inner, "__origin__", None) is dict:
+            return isinstance(value, dict) and all(
+                isinstance(v, dict) and all(map(number, v.values())) for v in value.values()
+            )
         return isinstance(value, dict) and all(map(number, value.values()))
     return True
 
@@ -361,14 +385,36 @@ def validate(s: Scenario) -> None:
         "needs nonzero angles with |angle| < 90 deg",
     )
     _check(i.move_s > 0 and i.settle_s >= 0, "identification.move_s", "must be > 0")
+    tr = s.trajectory
+    _check(tr.profile in ("exponential", "linear"), "trajectory.profile", "exponential or linear")
+    orders = ("simultaneous", "translation-first", "rotation-first", "planar-first")
+    _check(tr.order in orders, "trajectory.order", f"one of {', '.join(orders)}")
+    _check(_finite(tr.t_star_s) and tr.t_star_s > 0, "trajectory.t_star_s", "must be > 0")
+    _check(
+        -1 <= tr.centre_marker < s.models.face_markers,
+        "trajectory.centre_marker",
+        "a face marker index or -1",
+    )
     c = s.controller
     _check(
         c.name in CONTROLLERS,
         "controller.name",
         f"unknown controller '{c.name}' (known: {', '.join(sorted(CONTROLLERS))})",
     )
-    for k, v in c.gains.items():
-        _check(_finite(v) and v >= 0, f"controller.gains.{k}", "must be >= 0")
+    for law, gains in c.gains.items():
+        _check(
+            law in CONTROLLERS,
+            f"controller.gains.{law}",
+            f"unknown controller (known: {', '.join(sorted(CONTROLLERS))})",
+        )
+        known = CONTROLLERS[law].default_gains
+        for k, v in gains.items():
+            _check(
+                k in known,
+                f"controller.gains.{law}.{k}",
+                f"not a gain of {law} (known: {', '.join(sorted(known)) or 'none'})",
+            )
+            _check(_finite(v) and v >= 0, f"controller.gains.{law}.{k}", "must be >= 0")
     _check(
         _finite(c.joint_speed_limit_deg_s) and c.joint_speed_limit_deg_s >= 0,
         "controller.joint_speed_limit_deg_s",

@@ -28,8 +28,11 @@ def run_scenario(
     html=None,
     realtime_rate: float = 0.0,
     progress: bool = False,
+    save_images=None,
 ) -> dict:
     """Builds and simulates ``scenario``; returns the metrics dict.
+
+    save_images: a folder for the stereo frames as PNG (rendered sensor only).
 
     Build errors (ScenarioError) propagate before anything is written. Once the
     simulation has started, a failure still writes ``metrics.json`` with status
@@ -50,7 +53,9 @@ def run_scenario(
     model, model_source = None, None
     if CONTROLLERS[name].needs_projective_model:
         model, model_source = projective_model_for(scenario, progress=progress)
-    loop = build_closed_loop(scenario, meshcat=meshcat, projective_model=model)
+    loop = build_closed_loop(
+        scenario, meshcat=meshcat, projective_model=model, save_images=save_images
+    )
     diagram = loop.diagram
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
@@ -126,6 +131,10 @@ def _collect(loop, context, scenario, wall, failed, out) -> dict:
         q_upper=loop.world.q_upper,
         failed=failed,
     )
+    extra = {}
+    if loop.guidance_log is not None:
+        glog = loop.guidance_log.FindLog(context)
+        extra = {"guidance": glog.data(), "guidance_t": glog.sample_times()}
     if out is not None:
         np.savez_compressed(
             out / "log.npz",
@@ -141,6 +150,7 @@ def _collect(loop, context, scenario, wall, failed, out) -> dict:
             X_TF=loop.world.tool.X_TF,
             image_size=np.array([scenario.rig.width, scenario.rig.height]),
             **{f"monitor_{k}": v for k, v in cols.items()},
+            **extra,
         )
         _write_json(out / "metrics.json", metrics)
     return metrics

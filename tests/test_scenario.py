@@ -20,8 +20,10 @@ def test_roll180_parses_with_its_values():
 
 
 def test_overrides_and_dump_round_trip(tmp_path):
-    s = load_scenario(ROLL180, overrides=["sensor.noise_px=0.25", "controller.gains.lambda=0.2"])
-    assert s.sensor.noise_px == 0.25 and s.controller.gains["lambda"] == 0.2
+    s = load_scenario(
+        ROLL180, overrides=["sensor.noise_px=0.25", "controller.gains.direct_two.rotation=0.2"]
+    )
+    assert s.sensor.noise_px == 0.25 and s.controller.gains["direct_two"]["rotation"] == 0.2
     path = tmp_path / "resolved.yaml"
     path.write_text(dump_scenario(s))
     again = load_scenario(path)

@@ -22,6 +22,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import BasicVector, LeafSystem
 
@@ -34,6 +35,8 @@ from projservo_drake.control.classical import (
     rigid_registration,
     stacked_pinv_law,
 )
+from projservo_drake.control.direct import ControlError as DirectControlError
+from projservo_drake.control.direct import Reference, direct_three, direct_two
 from projservo_drake.observations import StereoObservation, observation_size, unpack_observation
 from projservo_drake.status import ControlFault, ControllerStatus
 
@@ -73,21 +76,24 @@ class ControllerBlock(LeafSystem):
     calibrated = False
     #: whether the block needs the identified projective model
     needs_projective_model = False
+    #: whether the block reads the TrajectoryGenerator (input ``guidance``)
+    needs_generator = False
 
     def __init__(self, *, setup: ControllerSetup, config, n_joints: int = 6):
         super().__init__()
         self.setup = setup
         self._n = n_joints
         self._N = setup.n_markers
-        unknown = set(config.gains) - set(self.default_gains)
+        mine = dict(config.gains.get(self.name, {}))
+        unknown = set(mine) - set(self.default_gains)
         if unknown:
             from projservo_drake.errors import ScenarioError
 
             raise ScenarioError(
-                f"controller.gains.{sorted(unknown)[0]}: not a gain of {self.name} "
+                f"controller.gains.{self.name}.{sorted(unknown)[0]}: not a gain of {self.name} "
                 f"(known: {', '.join(sorted(self.default_gains)) or 'none'})"
             )
-        self.gains = {**self.default_gains, **config.gains}
+        self.gains = {**self.default_gains, **mine}
         limit = np.asarray(setup.v_limit, float).copy()
         if config.joint_speed_limit_deg_s > 0:
             limit = np.minimum(limit, np.radians(config.joint_speed_limit_deg_s))
@@ -121,6 +127,10 @@ class ControllerBlock(LeafSystem):
         """The law: joint velocity (n,) from the observation, goal and joints."""
         raise NotImplementedError(f"{type(self).__name__} must implement compute()")
 
+    def compute_in(self, context, obs, goal, q):
+        """Hook for laws that read more inputs than the common three."""
+        return self.compute(obs, goal, q)
+
     # -- shared machinery -------------------------------------------------------------
     def limit_speed(self, qdot: np.ndarray) -> np.ndarray:
         """Uniform scaling so that |qdot_j| <= v_max_j for all j."""
@@ -150,7 +160,7 @@ class ControllerBlock(LeafSystem):
             status = ControllerStatus.NAN_INPUT
         else:
             try:
-                qdot = np.asarray(self.compute(obs, goal, q), float)
+                qdot = np.asarray(self.compute_in(context, obs, goal, q), float)
                 if qdot.shape != (n,) or not np.all(np.isfinite(qdot)):
                     status = ControllerStatus.NAN_INPUT
             except ControlFault as fault:
@@ -395,9 +405,86 @@ class PBVS(CalibratedLaw):
         return pbvs_law(err, self.spatial_jacobian(q, c_T), self.gains["lambda"])
 
 
+class DirectLaw(ControllerBlock):
+    """Base of the paper's direct control (section 5): reads the generator.
+
+    Extra input ``guidance`` (abstract, the TrajectoryGenerator's
+    ``guidance_object``): the partition at the current frame and joints, the
+    fused rotation and, with ``trajectory.feed_forward``, the reference along
+    the profile. A partition that is not ok (markers missing, singular, not
+    reachable) latches the block's safety stop. The step time reported
+    includes the generator's partition, computed on demand at this update.
+    """
+
+    needs_projective_model = True
+    needs_generator = True
+
+    def __init__(self, *, setup: ControllerSetup, config, **kw):
+        super().__init__(setup=setup, config=config, **kw)
+        from projservo_drake.systems.generator import Guidance
+
+        self._guidance = self.DeclareAbstractInputPort(
+            "guidance", AbstractValue.Make(Guidance(ControllerStatus.NO_OBSERVATION))
+        )
+
+    def compute_in(self, context, obs, goal, q):
+        g = self._guidance.Eval(context)
+        if g.status == ControllerStatus.NO_OBSERVATION:
+            return np.zeros(self._n)
+        if g.status != ControllerStatus.OK:
+            raise ControlFault(g.status)
+        try:
+            return self.law(g)
+        except DirectControlError as e:
+            raise ControlFault(ControllerStatus.INTERNAL_ERROR, str(e)) from None
+
+
+class DirectThree(DirectLaw):
+    """directTHREE [26]-[27]: e = (τ, θr, θp), one gain each, three mechanisms.
+
+    Gains: ``translation``, ``hinge``, ``planar`` (1/s).
+    """
+
+    name = "direct_three"
+    default_gains = {"translation": 0.5, "hinge": 0.5, "planar": 0.5}
+
+    def law(self, g):
+        gains = [self.gains["translation"], self.gains["hinge"], self.gains["planar"]]
+        ref = None
+        if g.reference is not None:
+            ref = Reference(g.reference.e_ref[:3], g.reference.de_ref[:3])
+        return direct_three(g.partition, gains, reference=ref)
+
+
+class DirectTwo(DirectLaw):
+    """directTWO [28]-[32]: the two rotations fused, e = (τ, θs).
+
+    Gains: ``translation``, ``rotation`` (1/s).
+    """
+
+    name = "direct_two"
+    default_gains = {"translation": 0.5, "rotation": 0.5}
+
+    def law(self, g):
+        gains = [self.gains["translation"], self.gains["rotation"]]
+        ref = None
+        if g.reference is not None:
+            ref = Reference(g.reference.e_ref[[0, 3]], g.reference.de_ref[[0, 3]])
+        return direct_two(g.partition, gains, g.ops_q, reference=ref)
+
+
 CONTROLLERS: dict[str, type] = {
     cls.name: cls
-    for cls in (StackedPinv, BlockwisePinv, StackedPinvCalibrated, MonoIBVS, EuclideanPoints, PBVS)
+    for cls in (
+        DirectTwo,
+        DirectThree,
+        StackedPinv,
+        BlockwisePinv,
+        StackedPinvCalibrated,
+        MonoIBVS,
+        EuclideanPoints,
+        PBVS,
+    )
 }
 
 

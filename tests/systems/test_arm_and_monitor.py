@@ -108,7 +108,8 @@ def _calibrated_block(**gains):
         cameras=cams,
         scenario=scenario,
     )
-    return StackedPinvCalibrated(setup=setup, config=ControllerConfig(gains=gains))
+    config = ControllerConfig(gains={"stacked_pinv_calibrated": gains})
+    return StackedPinvCalibrated(setup=setup, config=config)
 
 
 def _step(block, obs, goal, q):

@@ -1,0 +1,234 @@
+"""TrajectoryGenerator: the paper's task partition and trajectories as a block.
+
+At each sensor frame it partitions the reaching task (paper [17]-[22]) from
+the oriented projective points of the current and the goal images and the
+projective kinematics at the measured joints, computes the visibility
+thresholds (section 4.2), the fused rotation [30]-[32] and the feed-forward
+reference along the chosen profile [23]-[24]. Pure math in
+``projservo_drake.projective`` and ``projservo_drake.control.direct``.
+"""
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from projservo_drake.control.direct import Reference, fused_rotation
+from projservo_drake.observations import points_size, unpack_points
+from projservo_drake.projective import trajectory as traj
+from projservo_drake.projective.partition import partition as partition_task
+from projservo_drake.projective.partition import plane_at_infinity
+from projservo_drake.projective.visibility import visibility_thresholds
+from projservo_drake.status import ControllerStatus
+
+_STATUS = {
+    "ok": ControllerStatus.OK,
+    "not_reachable": ControllerStatus.NOT_REACHABLE,
+    "singular": ControllerStatus.SINGULAR,
+}
+
+
+class GuidanceLayout:
+    """Named slices of the generator's ``guidance`` vector (n joints)."""
+
+    def __init__(self, n: int = 6):
+        sizes = [
+            ("status", 1),  # ControllerStatus code
+            ("errors", 4),  # tau, theta_r, theta_p, theta_s
+            ("q_t", n),
+            ("q_r", n),
+            ("q_p", n),
+            ("q_s", n),
+            ("thresholds", 3),  # tau0, theta0-, theta0+ (inf clipped to 1e9)
+            ("e_ref", 4),  # reference errors along the profile
+            ("de_ref", 4),  # their rates
+            ("t_capture", 1),
+            ("compute_us", 1),
+        ]
+        self.slices, k = {}, 0
+        for name, m in sizes:
+            self.slices[name] = slice(k, k + m)
+            k += m
+        self.size = k
+
+
+@dataclass
+class Guidance:
+    """What the direct controllers read (abstract output ``guidance_object``).
+
+    status: ControllerStatus; partition: the Partition (None if not computed);
+    ops_q: (n, 4, 4) operators at Q; q_s, theta_s: the fused rotation;
+    reference: feed-forward Reference on (tau, theta_r, theta_p, theta_s) or
+    None; compute_us: wall time of the partition (µs).
+    """
+
+    status: ControllerStatus
+    partition: object = None
+    ops_q: np.ndarray = None
+    q_s: np.ndarray = None
+    theta_s: float = 0.0
+    thresholds: object = None
+    reference: Reference = None
+    compute_us: float = 0.0
+
+
+class TrajectoryGenerator(LeafSystem):
+    """Partition, visibility thresholds and reference, once per sensor frame.
+
+    Inputs: ``points`` and ``target_points`` ((5 N + 1,), from
+    ProjectiveReconstruction: the current and the goal images), and
+    ``joint_positions`` (n).
+    Outputs: ``guidance_object`` (abstract :class:`Guidance`) and ``guidance``
+    (vector, :class:`GuidanceLayout`, for logging), both computed from the
+    inputs, the time and the reference latch.
+    State: the reference latch ``[latched, t0, e0 (4), plateau_t, plateau_r,
+    plateau_p]``, set at the first frame with a valid partition (discrete
+    update at the sensor rate, ``offset_s`` after the frame).
+    """
+
+    def __init__(self, *, model, on_face, config, rate_hz: float, offset_s: float):
+        super().__init__()
+        self._model = model
+        self._cfg = config
+        self._n = model.kinematics.n
+        self._N = len(on_face)
+        self._on_face = np.asarray(on_face, bool) & np.all(np.isfinite(model.M_home), axis=0)
+        self._a_inf = plane_at_infinity(model.kinematics.H_hat)
+        self._centres = model.stereo.optical_centres()
+        self._P1, self._P2 = model.stereo.P1, model.stereo.P2
+        self.layout = GuidanceLayout(self._n)
+        size = points_size(self._N)
+        self._pts = self.DeclareVectorInputPort("points", size)
+        self._target = self.DeclareVectorInputPort("target_points", size)
+        self._q = self.DeclareVectorInputPort("joint_positions", self._n)
+        self._latch = self.DeclareDiscreteState(np.zeros(9))
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / rate_hz, offset_s, self._update)
+        prereq = {
+            self.input_port_ticket(self._pts.get_index()),
+            self.input_port_ticket(self._target.get_index()),
+            self.input_port_ticket(self._q.get_index()),
+            self.discrete_state_ticket(self._latch),
+            self.time_ticket(),
+        }
+        self._obj = self.DeclareAbstractOutputPort(
+            "guidance_object",
+            lambda: AbstractValue.Make(Guidance(ControllerStatus.NO_OBSERVATION)),
+            self._calc_object,
+            prerequisites_of_calc=prereq,
+        )
+        self.DeclareVectorOutputPort(
+            "guidance",
+            BasicVector(self.layout.size),
+            self._calc_vector,
+            prerequisites_of_calc={self._obj.cache_entry().ticket()},
+        )
+
+    # -- profiles -----------------------------------------------------------------------
+    def _profiles(self, plateaus=(0.0, 0.0, 0.0)):
+        c = self._cfg
+        base = traj.ordered_profiles(c.order, kind=c.profile, t_star=c.t_star_s)
+        return traj.Profiles(
+            traj.Profile(base.translation.kind, base.translation.t_star, plateaus[0]),
+            traj.Profile(base.hinge.kind, base.hinge.t_star, plateaus[1]),
+            traj.Profile(base.planar.kind, base.planar.t_star, plateaus[2]),
+        )
+
+    # -- the partition ------------------------------------------------------------------
+    def compute(self, A, valid, A_target, valid_target, q) -> Guidance:
+        """The guidance for points A (4, N), target (4, N), joints q (n,)."""
+        t0 = time.perf_counter()
+        use = valid & valid_target
+        face = np.flatnonzero(use & self._on_face)
+        centre = self._cfg.centre_marker
+        if len(face) < 3 or (centre >= 0 and not use[centre]):
+            return Guidance(ControllerStatus.MARKERS_MISSING)
+        if not (np.all(np.isfinite(A[:, use])) and np.all(np.isfinite(q))):
+            return Guidance(ControllerStatus.NAN_INPUT)
+        ops_q = self._model.kinematics.operators_at(q)
+        part = partition_task(
+            A,
+            A_target,
+            face=face,
+            ops_q=ops_q,
+            P1=self._P1,
+            P2=self._P2,
+            centre=None if centre < 0 else centre,
+            a_inf=self._a_inf,
+        )
+        status = _STATUS.get(part.status, ControllerStatus.INTERNAL_ERROR)
+        if status != ControllerStatus.OK:
+            return Guidance(status, part, ops_q, compute_us=(time.perf_counter() - t0) * 1e6)
+        q_s, _, theta_s = fused_rotation(part, ops_q)
+        thresholds = visibility_thresholds(part, self._centres)
+        g = Guidance(status, part, ops_q, q_s, theta_s, thresholds)
+        g.compute_us = (time.perf_counter() - t0) * 1e6
+        return g
+
+    def _inputs(self, context):
+        A, valid, _ = unpack_points(self._pts.Eval(context), self._N)
+        At, valid_t, _ = unpack_points(self._target.Eval(context), self._N)
+        return A, valid, At, valid_t, np.asarray(self._q.Eval(context), float)
+
+    def _calc_object(self, context, value):
+        A, valid, At, valid_t, q = self._inputs(context)
+        _, _, t_cap = unpack_points(self._pts.Eval(context), self._N)
+        if t_cap < 0:
+            value.set_value(Guidance(ControllerStatus.NO_OBSERVATION))
+            return
+        g = self.compute(A, valid, At, valid_t, q)
+        latch = context.get_discrete_state(self._latch).get_value()
+        if g.status == ControllerStatus.OK and latch[0] > 0.5 and self._cfg.feed_forward:
+            e0 = latch[2:6]
+            prof = self._profiles(latch[6:9])
+            sigma = context.get_time() - latch[1]
+            mu, dmu = prof(sigma), prof.rates(sigma)
+            # The fused rotation follows the hinge's profile.
+            mu4, dmu4 = np.append(mu, mu[1]), np.append(dmu, dmu[1])
+            g.reference = Reference((1.0 - mu4) * e0, -dmu4 * e0)
+        value.set_value(g)
+
+    def _calc_vector(self, context, output):
+        g = self._obj.Eval(context)
+        L = self.layout.slices
+        y = np.zeros(self.layout.size)
+        y[L["status"]] = float(g.status)
+        _, _, t_cap = unpack_points(self._pts.Eval(context), self._N)
+        y[L["t_capture"]] = t_cap
+        y[L["compute_us"]] = g.compute_us
+        p = g.partition
+        if p is not None and g.status == ControllerStatus.OK:
+            y[L["errors"]] = [p.tau, p.theta_r, p.theta_p, g.theta_s]
+            y[L["q_t"]] = p.translation.q_hat
+            y[L["q_r"]] = p.hinge.q_hat
+            y[L["q_p"]] = p.planar.q_hat
+            y[L["q_s"]] = g.q_s
+            th = g.thresholds
+            y[L["thresholds"]] = np.clip([th.tau0, th.theta0_minus, th.theta0_plus], -1e9, 1e9)
+        if g.reference is not None:
+            y[L["e_ref"]] = g.reference.e_ref
+            y[L["de_ref"]] = g.reference.de_ref
+        output.SetFromVector(y)
+
+    # -- the reference latch ------------------------------------------------------------
+    def _update(self, context, discrete_state):
+        latch = context.get_discrete_state(self._latch).get_value()
+        if latch[0] > 0.5 or not self._cfg.feed_forward:
+            return
+        g = self._obj.Eval(context)
+        if g.status != ControllerStatus.OK:
+            return
+        p = g.partition
+        plateaus = (0.0, 0.0, 0.0)
+        if self._cfg.visibility_coupling:
+            coupled = traj.couple_visibility(p, self._profiles(), self._centres)
+            if coupled is not None:
+                plateaus = (
+                    coupled.translation.plateau,
+                    coupled.hinge.plateau,
+                    coupled.planar.plateau,
+                )
+        e0 = [p.tau, p.theta_r, p.theta_p, g.theta_s]
+        out = np.array([1.0, context.get_time(), *e0, *plateaus])
+        discrete_state.get_mutable_vector(self._latch).set_value(out)
