@@ -43,6 +43,7 @@ def cmd_run(args) -> int:
         html=args.html,
         realtime_rate=1.0 if args.meshcat else 0.0,
         progress=sys.stderr.isatty(),
+        save_images=args.save_images,
     )
     keys = (
         "status",
@@ -140,6 +141,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--meshcat", action="store_true", help="serve a live Meshcat view")
     r.add_argument("--no-wait", action="store_true", help="with --meshcat: do not wait for Enter")
     r.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat replay")
+    r.add_argument(
+        "--save-images",
+        metavar="DIR",
+        help="write the stereo frames as PNG (sensor.kind: rendered)",
+    )
     r.set_defaults(func=cmd_run)
 
     i = sub.add_parser("identify", help="identify the projective arm model by trial motions")
