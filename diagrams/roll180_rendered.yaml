@@ -1,8 +1,8 @@
 # The paper's benchmark (Ruf & Horaud 2000, section 6): a 180 degree turn of the
 # tool about the stereo rig's roll axis (the rig's viewing direction) through the
-# face centre. The face starts oblique to both image planes (face normal about
-# 60 degrees off the viewing direction), so that a careless motion turns its back
-# to a camera.
+# face centre. The face starts oblique to both image planes (its normal 54 and
+# 68 degrees off the directions to the two cameras), so that a careless motion
+# turns its back to a camera.
 # Same as roll180.yaml (keep them in step), but the observations come from two
 # rendered cameras and the OpenCV marker detector (sensor.kind: rendered;
 # noise_px then only affects the goal images).
@@ -21,7 +21,8 @@ sensor:
   noise_px: 0.5
   seed: 0
 task:
-  start_q_deg: [10.0, 20.0, 80.0, 0.0, 30.0, 20.0]
+  # Wrist well away from its singularity (q5 = 0) along the whole task.
+  start_q_deg: [2.1, 30.3, 90.9, -35.6, -97.7, 22.1]
   goal:
     angle_deg: 180.0
     axis: [0.0, 0.0, 1.0]

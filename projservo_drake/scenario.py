@@ -87,7 +87,9 @@ class GoalConfig:
 @dataclass
 class TaskConfig:
     # Start joint configuration (deg).
-    start_q_deg: list[float] = field(default_factory=lambda: [10.0, 20.0, 80.0, 0.0, 30.0, 20.0])
+    start_q_deg: list[float] = field(
+        default_factory=lambda: [2.1, 30.3, 90.9, -35.6, -97.7, 22.1]
+    )
     goal: GoalConfig = field(default_factory=GoalConfig)
 
 
@@ -162,6 +164,34 @@ class ConvergenceConfig:
 
 
 @dataclass
+class FaultsConfig:
+    """Fault injection for robustness sweeps; every knob defaults to off.
+
+    Pixel noise and latency live in ``sensor`` (``noise_px``, ``latency_frames``)
+    and identification noise in ``identification.noise_px``.
+    """
+
+    # Probability that a stereo frame is dropped: the sensor makes no new
+    # capture and keeps delivering the previous one.
+    drop_prob: float = 0.0
+    # Probability that a detected marker's pixel in one camera is replaced by a
+    # wrong point (uniform in the image).
+    outlier_prob: float = 0.0
+    # Seed of the dropped frames and outliers (drawn per frame, like the noise).
+    seed: int = 0
+    # Rig bump after identification: camera `bump_camera` (1 or 2) is moved by
+    # `bump_translation_m` (m) and turned by the rotation vector
+    # `bump_rotation_deg` (deg), both in its optical frame. The task's world has
+    # the bumped camera; the identified model and the calibration do not.
+    bump_camera: int = 2
+    bump_translation_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    bump_rotation_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # Time constant (s) of a first-order lag of the joints' velocity tracking
+    # (on the command, before integration); 0: none.
+    joint_lag_s: float = 0.0
+
+
+@dataclass
 class Scenario:
     # A short name, written to metrics.json.
     name: str = "unnamed"
@@ -174,6 +204,7 @@ class Scenario:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     arm_interface: ArmInterfaceConfig = field(default_factory=ArmInterfaceConfig)
     convergence: ConvergenceConfig = field(default_factory=ConvergenceConfig)
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
     # Simulated duration (s).
     duration_s: float = 20.0
     # Plant (and velocity-interface) step (s).
@@ -431,6 +462,25 @@ def validate(s: Scenario) -> None:
     _check(cv.image_tol_px > 0, "convergence.image_tol_px", "must be > 0")
     _check(cv.marker_tol_mm > 0, "convergence.marker_tol_mm", "must be > 0")
     _check(cv.hold_s >= 0, "convergence.hold_s", "must be >= 0")
+    fa = s.faults
+    _check(_finite(fa.drop_prob) and 0 <= fa.drop_prob < 1, "faults.drop_prob", "must be in [0, 1)")
+    _check(
+        _finite(fa.outlier_prob) and 0 <= fa.outlier_prob <= 1,
+        "faults.outlier_prob",
+        "must be in [0, 1]",
+    )
+    _check(fa.bump_camera in (1, 2), "faults.bump_camera", "must be 1 or 2")
+    _check(
+        len(fa.bump_translation_m) == 3 and all(map(_finite, fa.bump_translation_m)),
+        "faults.bump_translation_m",
+        "needs 3 numbers (m)",
+    )
+    _check(
+        len(fa.bump_rotation_deg) == 3 and all(map(_finite, fa.bump_rotation_deg)),
+        "faults.bump_rotation_deg",
+        "needs 3 numbers (deg)",
+    )
+    _check(_finite(fa.joint_lag_s) and fa.joint_lag_s >= 0, "faults.joint_lag_s", "must be >= 0")
     _check(_finite(s.duration_s) and s.duration_s > 0, "duration_s", "must be > 0")
     _check(
         _finite(s.plant_step_s) and 0 < s.plant_step_s <= 0.01,

@@ -71,7 +71,7 @@ def evaluate_detection(log, renderer, *, radius: float, stride: int = 1) -> dict
         partial_missing=0,
         ideal_disagreements=0,
     )
-    worst = 0.0
+    worst = worst_full = 0.0
     for tc in captures:
         i = int(np.argmin(np.abs(t_mon - tc)))
         if abs(t_mon[i] - tc) > 1e-6:
@@ -103,12 +103,15 @@ def evaluate_detection(log, renderer, *, radius: float, stride: int = 1) -> dict
             errors.append(uv[:, ok] - truth[:, ok])
             if ok.any():
                 worst = max(worst, float(err[ok].max()))
+            if (ok & full).any():
+                worst_full = max(worst_full, float(err[ok & full].max()))
             offsets.append(perspective_offset_px(cam, p_W[:, full], radius))
     e = np.hstack(errors) if errors else np.zeros((2, 0))
     off = np.hstack(offsets) if offsets else np.zeros(0)
     return dict(
         detection_rms_px=float(np.sqrt(np.mean(np.sum(e**2, axis=0)))) if e.size else float("nan"),
         detection_max_px=worst,
+        detection_max_fully_visible_px=worst_full,
         detection_mean_px=[float(m) for m in e.mean(axis=1)] if e.size else [np.nan, np.nan],
         perspective_offset_mean_px=float(off.mean()) if off.size else float("nan"),
         perspective_offset_max_px=float(off.max()) if off.size else float("nan"),

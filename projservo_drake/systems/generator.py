@@ -9,7 +9,7 @@ reference along the chosen profile [23]-[24]. Pure math in
 """
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -74,6 +74,23 @@ class Guidance:
     compute_us: float = 0.0
 
 
+def canonical_signs(part):
+    """The same partition with θr, θp >= 0 (their operators' signs flipped to match).
+
+    A mechanism is a kernel vector, so its sign is arbitrary from frame to frame;
+    ``θ Ĥ`` is what is defined. Fixing the angles' signs makes the errors of
+    successive frames comparable, which the feed-forward reference needs.
+    """
+    changes = {}
+    for angle, mech in (("theta_r", "hinge"), ("theta_p", "planar")):
+        theta = getattr(part, angle)
+        if theta < 0:
+            m = getattr(part, mech)
+            changes[angle] = -theta
+            changes[mech] = replace(m, q_hat=-m.q_hat, H_hat=-m.H_hat)
+    return replace(part, **changes) if changes else part
+
+
 class TrajectoryGenerator(LeafSystem):
     """Partition, visibility thresholds and reference, once per sensor frame.
 
@@ -126,13 +143,16 @@ class TrajectoryGenerator(LeafSystem):
         )
 
     # -- profiles -----------------------------------------------------------------------
-    def _profiles(self, plateaus=(0.0, 0.0, 0.0)):
+    def _profiles(self, plateaus=None):
+        """The configured profiles; ``plateaus`` (3,) replaces their initial plateaus."""
         c = self._cfg
         base = traj.ordered_profiles(c.order, kind=c.profile, t_star=c.t_star_s)
+        if plateaus is None:
+            return base
         return traj.Profiles(
-            traj.Profile(base.translation.kind, base.translation.t_star, plateaus[0]),
-            traj.Profile(base.hinge.kind, base.hinge.t_star, plateaus[1]),
-            traj.Profile(base.planar.kind, base.planar.t_star, plateaus[2]),
+            replace(base.translation, plateau=float(plateaus[0])),
+            replace(base.hinge, plateau=float(plateaus[1])),
+            replace(base.planar, plateau=float(plateaus[2])),
         )
 
     # -- the partition ------------------------------------------------------------------
@@ -157,6 +177,7 @@ class TrajectoryGenerator(LeafSystem):
             centre=None if centre < 0 else centre,
             a_inf=self._a_inf,
         )
+        part = canonical_signs(part)
         status = _STATUS.get(part.status, ControllerStatus.INTERNAL_ERROR)
         if status != ControllerStatus.OK:
             return Guidance(status, part, ops_q, compute_us=(time.perf_counter() - t0) * 1e6)
@@ -220,15 +241,11 @@ class TrajectoryGenerator(LeafSystem):
         if g.status != ControllerStatus.OK:
             return
         p = g.partition
-        plateaus = (0.0, 0.0, 0.0)
+        chosen = self._profiles()
         if self._cfg.visibility_coupling:
-            coupled = traj.couple_visibility(p, self._profiles(), self._centres)
-            if coupled is not None:
-                plateaus = (
-                    coupled.translation.plateau,
-                    coupled.hinge.plateau,
-                    coupled.planar.plateau,
-                )
+            coupled = traj.couple_visibility(p, chosen, self._centres)
+            chosen = coupled if coupled is not None else chosen
+        plateaus = (chosen.translation.plateau, chosen.hinge.plateau, chosen.planar.plateau)
         e0 = [p.tau, p.theta_r, p.theta_p, g.theta_s]
         out = np.array([1.0, context.get_time(), *e0, *plateaus])
         discrete_state.get_mutable_vector(self._latch).set_value(out)

@@ -48,9 +48,11 @@ def test_detections_match_the_true_projections(short_run):
     renderer = OfflineStereoRenderer(scenario)
     d = evaluate_detection(log, renderer, radius=marker_radius(renderer.world))
     assert d["frames"] >= 25
-    # Measured over 20 s runs: RMS about 0.11 px, max below 0.5 px.
+    # Measured over a 20 s run (30 deg roll): RMS 0.10 px; max 0.41 px over fully
+    # visible markers, 0.88 px over partly hidden ones that were still reported.
     assert d["detection_rms_px"] < 0.2
-    assert d["detection_max_px"] < 0.6
+    assert d["detection_max_fully_visible_px"] < 0.6
+    assert d["detection_max_px"] < 1.5
     assert d["swaps"] == 0
     assert d["missed_visible"] == 0
     assert d["reported_hidden"] == 0
