@@ -87,9 +87,7 @@ class GoalConfig:
 @dataclass
 class TaskConfig:
     # Start joint configuration (deg).
-    start_q_deg: list[float] = field(
-        default_factory=lambda: [2.1, 30.3, 90.9, -35.6, -97.7, 22.1]
-    )
+    start_q_deg: list[float] = field(default_factory=lambda: [2.1, 30.3, 90.9, -35.6, -97.7, 22.1])
     goal: GoalConfig = field(default_factory=GoalConfig)
 
 
