@@ -89,6 +89,26 @@ def cmd_identify(args) -> int:
     return 0
 
 
+def cmd_trajectories(args) -> int:
+    from projservo_drake.analysis.trajectories import draw_trajectory
+
+    scenario = _load(args)
+    try:
+        summary = draw_trajectory(scenario, args.out)
+    except ValueError as e:
+        raise UserError(f"trajectories: {e}") from None
+    for name, r in summary.items():
+        if name == "partition":
+            continue
+        state = "held" if r["visible"] else "LOST"
+        print(
+            f"{name}: visibility {state} (left {r['visible_per_camera'][0]}, "
+            f"right {r['visible_per_camera'][1]})"
+        )
+    print(f"figures: {args.out}/trajectory_*.png")
+    return 0
+
+
 def cmd_diagram(args) -> int:
     from projservo_drake.diagram import build_closed_loop
 
@@ -114,6 +134,54 @@ def cmd_diagram(args) -> int:
             )
             written.append(out)
     print(" ".join(map(str, written)))
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from projservo_drake.sweep.runner import SweepRequest, run_sweep
+    from projservo_drake.sweep.summary import markdown_table
+
+    req = SweepRequest(
+        scenario=args.scenario,
+        family=args.tasks,
+        n=args.n,
+        controllers=[c.strip() for c in args.controllers.split(",") if c.strip()],
+        out=args.out,
+        seed=args.seed,
+        workers=args.workers,
+        dask=args.dask or "",
+        dask_local=args.dask_local or 0,
+        overrides=list(args.set or []),
+        resume=args.resume,
+        timeout_s=args.timeout,
+        progress=not args.quiet,
+    )
+    stats = run_sweep(req)
+    print(markdown_table(stats))
+    out = Path(args.out)
+    print(f"results: {out / 'runs.csv'}, {out / 'summary.md'}", file=sys.stderr)
+    return 0
+
+
+def cmd_benchmark(args) -> int:
+    from projservo_drake.analysis.benchmark import run_benchmark, summary_table
+
+    controllers = None
+    if args.controllers:
+        controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    out = Path(args.out) if args.out else Path("results") / f"benchmark_{Path(args.scenario).stem}"
+    rows = run_benchmark(
+        args.scenario,
+        out,
+        controllers=controllers,
+        overrides=list(args.set or []),
+        workers=args.workers,
+        variants=not args.no_variants,
+        make_figs=not args.no_figures,
+        progress=not args.quiet,
+    )
+    print(summary_table(rows))
+    print(f"results: {out / 'summary.md'}, {out / 'figures'}", file=sys.stderr)
     return 0
 
 
@@ -154,10 +222,73 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--no-check", action="store_true", help="skip the ground-truth check")
     i.set_defaults(func=cmd_identify)
 
+    t = sub.add_parser("trajectories", help="draw the generated trajectories (Figs 6-7)")
+    scenario_args(t)
+    t.add_argument("--out", required=True, metavar="DIR", help="folder for the PNGs")
+    t.set_defaults(func=cmd_trajectories)
+
     d = sub.add_parser("diagram", help="draw the closed-loop diagram (Graphviz)")
     scenario_args(d)
     d.add_argument("--out", required=True, metavar="FILE", help=".dot, .svg or .png")
     d.set_defaults(func=cmd_diagram)
+    b = sub.add_parser(
+        "benchmark", help="every law on one scenario: summary table and Figs 5, 8-13"
+    )
+    b.add_argument("scenario", help="scenario YAML (see diagrams/)")
+    b.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a scenario field for every run",
+    )
+    b.add_argument(
+        "--controllers", metavar="A,B,...", help="laws to run (default: every controller block)"
+    )
+    b.add_argument("--workers", type=int, default=2, help="simulations at a time (default 2)")
+    b.add_argument(
+        "--out", metavar="DIR", help="results folder (default results/benchmark_<scenario>)"
+    )
+    b.add_argument(
+        "--no-variants",
+        action="store_true",
+        help="skip the directTWO gain and speed-limit runs of Figs 9 and 13",
+    )
+    b.add_argument("--no-figures", action="store_true", help="write no figures")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=cmd_benchmark)
+    w = sub.add_parser("sweep", help="Monte Carlo sweep over tasks and laws (one process per run)")
+    w.add_argument("scenario", help="scenario YAML (see diagrams/)")
+    w.add_argument(
+        "--tasks",
+        required=True,
+        metavar="FAMILY",
+        help="task family: random, roll, canonical, translation_z, rotation_z, general, "
+        "rotation_perp",
+    )
+    w.add_argument("--n", type=int, required=True, help="number of tasks")
+    w.add_argument(
+        "--controllers", required=True, metavar="A,B,...", help="laws to run on every task"
+    )
+    w.add_argument("--seed", type=int, default=0, help="task seed (default 0)")
+    backend = w.add_mutually_exclusive_group()
+    backend.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
+    backend.add_argument("--dask", metavar="ADDRESS", help="a dask.distributed scheduler")
+    backend.add_argument(
+        "--dask-local", type=int, metavar="K", help="a Dask LocalCluster of K worker processes"
+    )
+    w.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a scenario field for every run, e.g. --set faults.drop_prob=0.1",
+    )
+    w.add_argument("--out", required=True, metavar="DIR", help="results folder (runs.csv, ...)")
+    w.add_argument("--resume", action="store_true", help="skip the runs already in DIR/runs.csv")
+    w.add_argument(
+        "--timeout", type=float, default=900.0, metavar="S", help="wall-clock limit of one run"
+    )
+    w.add_argument("--quiet", action="store_true", help="no progress bars")
+    w.set_defaults(func=cmd_sweep)
     return p
 
 

@@ -115,3 +115,51 @@ def test_saved_model_is_used_by_name(tmp_path, noiseless):
     loaded, source = projective_model_for(named)
     assert source == "file"
     np.testing.assert_array_equal(loaded.H_hat, model.H_hat)
+
+
+def test_point_jacobians_match_drake_through_the_projective_frame(noiseless):
+    """J_M = [Ĥ_j|Q M] [12], mapped to Euclidean velocities, is Drake's Jacobian."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    from projservo_drake.analysis.ground_truth import workspace_projective_frame
+    from projservo_drake.projective.kinematics import point_jacobians
+
+    s, model = noiseless
+    plant, tool_body, tool = kinematic_plant(s)
+    ctx = plant.CreateDefaultContext()
+    rng = np.random.default_rng(4)
+    qs = [model.kinematics.q_home + np.radians(rng.uniform(-20, 20, 6)) for _ in range(12)]
+    cams = cameras_of(s)[:2]
+    recon, truth = [], []
+    for q in qs:
+        plant.SetPositions(ctx, q)
+        p_W = marker_positions(tool_pose(plant, ctx, tool_body), tool)
+        recon.append(model.stereo.triangulate(*[c.project(p_W)[0] for c in cams]))
+        truth.append(p_W)
+    H_PE = workspace_projective_frame(np.hstack(recon), np.hstack(truth))
+    for q in qs[:4]:
+        plant.SetPositions(ctx, q)
+        Jv = plant.CalcJacobianTranslationalVelocity(
+            ctx,
+            JacobianWrtVariable.kV,
+            tool_body.body_frame(),
+            tool.p_TM,
+            plant.world_frame(),
+            plant.world_frame(),
+        ).reshape(-1, 3, 6)
+        M = model.predict_points(q)
+        J_M = point_jacobians(model.kinematics.operators_at(q), M)  # (N, 4, 6)
+        E = H_PE @ M  # (4, N)
+        JE = np.einsum("ab,nbj->naj", H_PE, J_M)
+        w = E[3][:, None, None]
+        X = (E[:3] / E[3]).T[:, :, None]
+        J_euclid = JE[:, :3] / w - X * JE[:, 3:4] / w
+        scale = np.abs(Jv).max()
+        np.testing.assert_allclose(J_euclid, Jv, atol=2e-3 * scale)
+        # And against finite differences of the projective forward kinematics.
+        h = 1e-6
+        for j in range(6):
+            dq = np.zeros(6)
+            dq[j] = h
+            fd = (model.predict_points(q + dq) - model.predict_points(q - dq)) / (2 * h)
+            np.testing.assert_allclose(J_M[:, :, j].T, fd, atol=1e-6 * np.abs(M).max())

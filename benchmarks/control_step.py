@@ -1,0 +1,129 @@
+"""Median time of one control step: direct_two (full) and stacked_pinv.
+
+On the roll180 benchmark's first frame (identified model, 0.5 px noise):
+
+- ``direct_two``: triangulation of the markers, operators at the measured
+  joints (generalized kinematics), partition with visibility thresholds,
+  fusion of the rotations, joint velocity — exactly what the DirectTwo block
+  and its TrajectoryGenerator do at one update;
+- ``stacked_pinv``: image Jacobians of both cameras from the projective model
+  and the pseudo-inverse law.
+
+Prints a table; with ``--json`` the last line is
+``{"direct_two_step_us": ..., "stacked_pinv_step_us": ...}``.
+
+    python benchmarks/control_step.py [--calls 2000] [--json]
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _median_us(f, calls: int) -> tuple[float, float]:
+    for _ in range(min(50, calls)):
+        f()
+    t = np.empty(calls)
+    for k in range(calls):
+        t0 = time.perf_counter()
+        f()
+        t[k] = time.perf_counter() - t0
+    return float(np.median(t) * 1e6), float(np.percentile(t, 90) * 1e6)
+
+
+def main() -> int:
+    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--calls", type=int, default=2000)
+    p.add_argument("--scenario", default=str(ROOT / "diagrams" / "roll180.yaml"))
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+
+    from pydrake.systems.framework import DiagramBuilder
+
+    from projservo_drake.diagram import goal_images
+    from projservo_drake.identify import projective_model_for
+    from projservo_drake.observations import pack_observation, unpack_observation, unpack_points
+    from projservo_drake.scenario import ControllerConfig, load_scenario
+    from projservo_drake.systems.controllers import ControllerSetup, DirectTwo, StackedPinv
+    from projservo_drake.systems.generator import TrajectoryGenerator
+    from projservo_drake.systems.reconstruction import reconstruct
+    from projservo_drake.systems.sensors import capture
+    from projservo_drake.world import build_world, solve_goal_configuration
+
+    s = load_scenario(args.scenario)
+    model, _ = projective_model_for(s)
+    world = build_world(DiagramBuilder(), s, with_rig=False)
+    q = np.radians(s.task.start_q_deg)
+    _, X_goal = solve_goal_configuration(s, q)
+    ctx = world.plant.CreateDefaultContext()
+    world.plant.SetPositions(ctx, q)
+    X_start = world.plant.EvalBodyPoseInWorld(ctx, world.tool_body).GetAsMatrix4()
+    rng = np.random.default_rng(0)
+    (u1, v1), (u2, v2) = capture(world.cameras, X_start, world.tool, s.sensor.noise_px, rng)
+    N = world.tool.n_markers
+    obs = unpack_observation(pack_observation(u1, u2, v1, v2, 0.0), N)
+    goal = unpack_observation(goal_images(s, world, X_goal), N)
+    target = unpack_points(reconstruct(model.stereo, goal), N)
+
+    setup = ControllerSetup(
+        n_markers=N,
+        rate_hz=s.sensor.rate_hz,
+        q_lower=world.q_lower,
+        q_upper=world.q_upper,
+        v_limit=world.v_limit,
+        on_face=world.tool.on_face,
+        projective_model=model,
+    )
+    cfg = ControllerConfig(name="direct_two", gains=s.controller.gains)
+    gen = TrajectoryGenerator(
+        model=model, on_face=world.tool.on_face, config=s.trajectory, rate_hz=25, offset_s=0
+    )
+    d2 = DirectTwo(setup=setup, config=cfg)
+    sp = StackedPinv(
+        setup=setup, config=ControllerConfig(name="stacked_pinv", gains=s.controller.gains)
+    )
+
+    def direct_two_step():
+        M, valid, _ = unpack_points(reconstruct(model.stereo, obs), N)
+        g = gen.compute(M, valid, target[0], target[1], q)
+        return d2.limit_speed(d2.law(g))
+
+    def stacked_pinv_step():
+        return sp.limit_speed(sp.compute(obs, goal, q))
+
+    qdot = direct_two_step()
+    assert np.all(np.isfinite(qdot)) and np.linalg.norm(qdot) > 0
+    rows = [
+        ("direct_two", *_median_us(direct_two_step, args.calls)),
+        ("stacked_pinv", *_median_us(stacked_pinv_step, args.calls)),
+    ]
+    parts = {
+        "triangulation": lambda: reconstruct(model.stereo, obs),
+        "operators at Q": lambda: model.kinematics.operators_at(q),
+    }
+    M, valid, _ = unpack_points(reconstruct(model.stereo, obs), N)
+    parts["partition + visibility + fusion"] = lambda: gen.compute(
+        M, valid, target[0], target[1], q
+    )
+    for name, f in parts.items():
+        rows.append((f"  {name}", *_median_us(f, args.calls)))
+    print(f"{'step':<36} {'median us':>10} {'p90 us':>10}")
+    print("-" * 58)
+    for name, med, p90 in rows:
+        print(f"{name:<36} {med:>10.1f} {p90:>10.1f}")
+    print("target: direct_two <= 150 us median")
+    if args.json:
+        print(json.dumps({"direct_two_step_us": rows[0][1], "stacked_pinv_step_us": rows[1][1]}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
