@@ -28,7 +28,7 @@ task:
     # The goal images are the mean of 10 static frames (noise 0.5 px / sqrt(10)).
     frames: 10
 controller:
-  name: stacked_pinv_calibrated
+  name: direct_two
   # Gains of every block, so that --controller switches laws with their gains.
   gains:
     direct_two: {translation: 0.5, rotation: 0.5}

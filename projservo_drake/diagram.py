@@ -24,6 +24,7 @@ from pydrake.systems.primitives import (
     ConstantVectorSource,
     Demultiplexer,
     DiscreteTimeIntegrator,
+    FirstOrderLowPassFilter,
     LogVectorOutput,
     Multiplexer,
 )
@@ -31,12 +32,12 @@ from pydrake.systems.primitives import (
 from projservo_drake.errors import ScenarioError
 from projservo_drake.observations import pack_observation, unpack_observation
 from projservo_drake.scenario import Scenario
-from projservo_drake.systems.controllers import ControllerSetup, make_controller
+from projservo_drake.systems.controllers import CONTROLLERS, ControllerSetup, make_controller
 from projservo_drake.systems.generator import TrajectoryGenerator
 from projservo_drake.systems.monitor import GroundTruthMonitor
 from projservo_drake.systems.reconstruction import ProjectiveReconstruction, reconstruct
 from projservo_drake.systems.sensors import IdealStereoSensor, capture
-from projservo_drake.world import World, build_world, solve_goal_configuration
+from projservo_drake.world import World, build_world, cameras_of, solve_goal_configuration
 
 
 @dataclass
@@ -89,10 +90,18 @@ def add_velocity_interface(builder, world: World, scenario: Scenario, command_po
     desired state ``[q_d, qdot]`` is tracked by an InverseDynamicsController
     on the arm model (gravity and inertia compensated, PD gains of
     ``scenario.arm_interface``). Returns the integrator (its state is q_d).
+    With ``faults.joint_lag_s`` > 0 the command first passes a first-order lag
+    (the joints track the commanded velocity with that time constant).
     """
     plant = world.plant
     n = plant.num_positions()
     a = scenario.arm_interface
+    lag_s = scenario.faults.joint_lag_s
+    if lag_s > 0:
+        lag = builder.AddSystem(FirstOrderLowPassFilter(lag_s, n))
+        lag.set_name("joint_velocity_lag")
+        builder.Connect(command_port, lag.get_input_port(0))
+        command_port = lag.get_output_port(0)
     integrator = builder.AddSystem(DiscreteTimeIntegrator(n, scenario.plant_step_s))
     integrator.set_name("velocity_integrator")
     desired = builder.AddSystem(Multiplexer([n, n]))
@@ -149,11 +158,18 @@ def build_closed_loop(
                 latency_frames=s.latency_frames,
                 noise_px=s.noise_px,
                 seed=s.seed,
+                drop_prob=scenario.faults.drop_prob,
+                outlier_prob=scenario.faults.outlier_prob,
+                fault_seed=scenario.faults.seed,
             )
         )
         sensor.set_name("stereo_sensor")
         builder.Connect(plant.get_body_poses_output_port(), sensor.get_input_port(0))
 
+    if projective_model is None and CONTROLLERS[scenario.controller.name].needs_projective_model:
+        from projservo_drake.identify import projective_model_for
+
+        projective_model, _ = projective_model_for(scenario)
     reconstruction = None
     if projective_model is not None:
         reconstruction = builder.AddSystem(
@@ -173,7 +189,8 @@ def build_closed_loop(
         q_upper=world.q_upper,
         v_limit=world.v_limit,
         on_face=world.tool.on_face,
-        cameras=world.cameras,
+        # The calibration, done before any faults.rig bump.
+        cameras=cameras_of(scenario, bumped=False)[:2],
         scenario=scenario,
         projective_model=projective_model,
     )

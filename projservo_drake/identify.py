@@ -67,7 +67,8 @@ def collect_trials(scenario: Scenario, *, progress: bool = False):
     i = scenario.identification
     q_home = home_configuration(scenario)
     builder = DiagramBuilder()
-    world = build_world(builder, scenario)
+    # The rig as it is at identification time: a faults.rig bump comes after.
+    world = build_world(builder, scenario, bumped=False)
     plant = world.plant
     rate = scenario.sensor.rate_hz
     period = 1.0 / rate

@@ -145,6 +145,7 @@ def _collect(loop, context, scenario, wall, failed, out) -> dict:
             q_start=loop.q_start,
             q_goal=loop.q_goal,
             on_face=loop.world.tool.on_face,
+            p_TM=loop.world.tool.p_TM,
             X_WT_start=loop.X_WT_start,
             X_WT_goal=loop.X_WT_goal,
             X_TF=loop.world.tool.X_TF,

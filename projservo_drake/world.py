@@ -6,6 +6,7 @@ configuration found with Drake's InverseKinematics.
 """
 
 import contextlib
+import dataclasses
 import os
 from dataclasses import dataclass
 
@@ -89,9 +90,14 @@ def make_parser(plant, scene_graph=None, prefix=None) -> Parser:
     return parser
 
 
-def cameras_of(scenario: Scenario):
+def cameras_of(scenario: Scenario, *, bumped: bool = True):
+    """(camera 1, camera 2, X_WR) of the rig; ``bumped``: with ``faults``' rig bump.
+
+    The bumped rig is the one the task runs in; identification and the
+    calibrated laws' calibration use the rig as it was (``bumped=False``).
+    """
     r = scenario.rig
-    return make_rig(
+    cam1, cam2, X_WR = make_rig(
         position=r.position,
         look_at=r.look_at,
         baseline=r.baseline,
@@ -99,9 +105,26 @@ def cameras_of(scenario: Scenario):
         width=r.width,
         height=r.height,
     )
+    f = getattr(scenario, "faults", None)
+    if bumped and f is not None and (any(f.bump_translation_m) or any(f.bump_rotation_deg)):
+        cams = [cam1, cam2]
+        k = f.bump_camera - 1
+        cams[k] = bump_camera(cams[k], f.bump_translation_m, f.bump_rotation_deg)
+        cam1, cam2 = cams
+    return cam1, cam2, X_WR
 
 
-def _add_models(plant, scene_graph, scenario: Scenario, *, with_rig: bool):
+def bump_camera(cam: PinholeCamera, translation_m, rotation_deg) -> PinholeCamera:
+    """``cam`` moved by ``translation_m`` (3,) and turned by the rotation vector
+    ``rotation_deg`` (3,), both in its optical frame (intrinsics unchanged)."""
+    rv = np.radians(np.asarray(rotation_deg, float))
+    angle = float(np.linalg.norm(rv))
+    R = RotationMatrix(AngleAxis(angle, rv / angle)).matrix() if angle > 0 else np.eye(3)
+    p = cam.p_WC + cam.R_WC @ np.asarray(translation_m, float)
+    return dataclasses.replace(cam, R_WC=cam.R_WC @ R, p_WC=p)
+
+
+def _add_models(plant, scene_graph, scenario: Scenario, *, with_rig: bool, bumped: bool = True):
     m = scenario.models
     parser = make_parser(plant, scene_graph)
     try:
@@ -112,7 +135,7 @@ def _add_models(plant, scene_graph, scenario: Scenario, *, with_rig: bool):
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(m.arm_base, arm))
     tool_body = plant.GetBodyByName(m.tool_body, tool)
     plant.WeldFrames(plant.GetFrameByName(m.arm_flange, arm), tool_body.body_frame())
-    cam1, cam2, X_WR = cameras_of(scenario)
+    cam1, cam2, X_WR = cameras_of(scenario, bumped=bumped)
     if with_rig:
         for k, cam in enumerate((cam1, cam2)):
             p = make_parser(plant, scene_graph, f"camera{k + 1}")
@@ -161,10 +184,18 @@ def _exclude_self_collisions(plant, scene_graph) -> None:
         )
 
 
-def build_world(builder, scenario: Scenario, *, with_rig: bool = True) -> World:
-    """Adds the plant (discrete, ``plant_step_s``) and models to ``builder``."""
+def build_world(
+    builder, scenario: Scenario, *, with_rig: bool = True, bumped: bool = True
+) -> World:
+    """Adds the plant (discrete, ``plant_step_s``) and models to ``builder``.
+
+    bumped: the cameras with ``faults``' rig bump (the task's world); False for
+    the rig as identified.
+    """
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=scenario.plant_step_s)
-    arm, tool, tool_body, cams, X_WR = _add_models(plant, scene_graph, scenario, with_rig=with_rig)
+    arm, tool, tool_body, cams, X_WR = _add_models(
+        plant, scene_graph, scenario, with_rig=with_rig, bumped=bumped
+    )
     plant.Finalize()
     _exclude_self_collisions(plant, scene_graph)
     if plant.num_positions() != 6:

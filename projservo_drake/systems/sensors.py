@@ -38,6 +38,25 @@ def capture(cameras, X_WT, tool: ToolGeometry, noise_px=0.0, rng=None):
     return out
 
 
+def add_outliers(views, cameras, prob: float, rng):
+    """Replaces each detected marker, with probability ``prob``, by a wrong point.
+
+    views: [(uv (2, N), valid (N,)) per camera] as from :func:`capture`; the
+    wrong point is uniform in that camera's image and stays marked valid (a
+    false detection the downstream blocks must live with).
+    """
+    out = []
+    for (uv, valid), cam in zip(views, cameras):
+        hit = valid & (rng.random(valid.shape) < prob)
+        if np.any(hit):
+            uv = uv.copy()
+            k = int(np.count_nonzero(hit))
+            uv[0, hit] = rng.uniform(0.0, cam.width - 1, size=k)
+            uv[1, hit] = rng.uniform(0.0, cam.height - 1, size=k)
+        out.append((uv, valid))
+    return out
+
+
 class IdealStereoSensor(LeafSystem):
     """Two sampled pinhole cameras observing the tool markers.
 
@@ -49,6 +68,11 @@ class IdealStereoSensor(LeafSystem):
     State: a ring of ``latency_frames + 1`` captures, newest last. Pixel noise
     is drawn from a generator seeded by ``(seed, frame index)``, so a run is
     reproducible without a random state.
+
+    Faults (off by default), drawn per frame from ``(fault_seed, frame index)``:
+    with ``drop_prob`` a frame is dropped (no new capture: the previous one is
+    delivered again, with its capture time); with ``outlier_prob`` each marker
+    detected in a camera is replaced by a wrong point, uniform in the image.
     """
 
     def __init__(
@@ -61,9 +85,15 @@ class IdealStereoSensor(LeafSystem):
         latency_frames: int = 1,
         noise_px: float = 0.0,
         seed: int = 0,
+        drop_prob: float = 0.0,
+        outlier_prob: float = 0.0,
+        fault_seed: int = 0,
     ):
         super().__init__()
         self._cameras = cameras
+        self._drop = float(drop_prob)
+        self._outlier = float(outlier_prob)
+        self._fault_seed = int(fault_seed)
         self._tool = tool
         self._body_index = int(tool_body_index)
         self._period = 1.0 / rate_hz
@@ -91,10 +121,20 @@ class IdealStereoSensor(LeafSystem):
         X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
         t = context.get_time()
         frame = int(round(t / self._period))
-        rng = np.random.default_rng([self._seed, frame]) if self._noise > 0 else None
-        (uv1, v1), (uv2, v2) = capture(self._cameras, X_WT, self._tool, self._noise, rng)
-        new = pack_observation(uv1, uv2, v1, v2, t)
         ring = context.get_discrete_state(self._state).get_value()
+        faults = None
+        if self._drop > 0 or self._outlier > 0:
+            # A stream of its own, so that faults leave the noise sequence unchanged.
+            faults = np.random.default_rng([self._fault_seed, frame, 7])
+        if faults is not None and faults.random() < self._drop and ring[-1] >= 0:
+            new = ring[-self._size :].copy()  # dropped: the previous capture again
+        else:
+            rng = np.random.default_rng([self._seed, frame]) if self._noise > 0 else None
+            views = capture(self._cameras, X_WT, self._tool, self._noise, rng)
+            if faults is not None and self._outlier > 0:
+                views = add_outliers(views, self._cameras, self._outlier, faults)
+            (uv1, v1), (uv2, v2) = views
+            new = pack_observation(uv1, uv2, v1, v2, t)
         out = np.concatenate([ring[self._size :], new])
         discrete_state.get_mutable_vector(self._state).set_value(out)
 
