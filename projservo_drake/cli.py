@@ -179,6 +179,7 @@ def cmd_benchmark(args) -> int:
         variants=not args.no_variants,
         make_figs=not args.no_figures,
         progress=not args.quiet,
+        docs_dir=args.docs,
     )
     print(summary_table(rows))
     print(f"results: {out / 'summary.md'}, {out / 'figures'}", file=sys.stderr)
@@ -254,6 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip the directTWO gain and speed-limit runs of Figs 9 and 13",
     )
     b.add_argument("--no-figures", action="store_true", help="write no figures")
+    b.add_argument(
+        "--docs", metavar="DIR", help="also copy the README's figures and summary.md to DIR"
+    )
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=cmd_benchmark)
     w = sub.add_parser("sweep", help="Monte Carlo sweep over tasks and laws (one process per run)")

@@ -1,8 +1,14 @@
 """Figures of the paper's section 6 (Figs 5, 8-13), from results folders.
 
 Each function takes one or more results folders written by ``projservo run``
-(``log.npz``, ``metrics.json``) and writes one PNG. Matplotlib with the Agg
-backend: no display needed.
+(``log.npz``, ``metrics.json``, ``scenario.yaml``) and writes one PNG; any
+folder works, whatever its law (the direct laws' projective errors are drawn
+when the folder has the generator's log). Matplotlib with the Agg backend: no
+display needed.
+
+The "centre" is the point the direct laws steer along a straight line: the
+centroid ``A_c`` of the face markers (or ``trajectory.centre_marker``), not the
+face frame's origin that ``metrics.json``'s ``center_path_deviation_mm`` uses.
 """
 
 import json
@@ -13,22 +19,69 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+import yaml  # noqa: E402
 
 CAMERA_NAMES = ("left camera", "right camera")
+# Rows of the generator's ``guidance`` log (GuidanceLayout): status, then the errors.
+_GUIDANCE_ERRORS = {"tau": 1, "theta_r": 2, "theta_p": 3, "theta_s": 4}
+
+
+def fit_decay_rate(t, e, *, hi: float = 0.8, lo: float = 0.02) -> float:
+    """Exponential rate (1/s) of a decaying error: slope of -log|e| against t.
+
+    Fits the samples from the first time |e| falls below ``hi * |e(0)|`` to the
+    first time it falls below ``lo * |e(0)|`` (so the noise floor is left out).
+    """
+    t = np.asarray(t, float)
+    e = np.abs(np.asarray(e, float))
+    ok = np.isfinite(e)
+    t, e = t[ok], e[ok]
+    e0 = e[0]
+    start = np.argmax(e < hi * e0)
+    below = np.nonzero(e < lo * e0)[0]
+    stop = below[0] if below.size else len(e)
+    sel = slice(start, stop)
+    if stop - start < 3 or not np.all(e[sel] > 0):
+        return float("nan")
+    slope = np.polyfit(t[sel], np.log(e[sel]), 1)[0]
+    return float(-slope)
 
 
 class Run:
-    """A results folder: its log arrays and metrics."""
+    """A results folder: its log arrays, metrics and scenario."""
 
-    def __init__(self, folder):
+    def __init__(self, folder, label=None):
         self.folder = Path(folder)
         self.log = dict(np.load(self.folder / "log.npz"))
         self.metrics = json.loads((self.folder / "metrics.json").read_text())
-        self.label = self.metrics.get("controller", self.folder.name)
+        path = self.folder / "scenario.yaml"
+        self.scenario = (yaml.safe_load(path.read_text()) or {}) if path.is_file() else {}
+        self.law = self.metrics.get("controller") or self.folder.name
+        self.label = label or self.law
 
     @property
     def t(self):
         return self.log["t"]
+
+    def gains(self) -> dict:
+        c = self.scenario.get("controller", {})
+        return dict(c.get("gains", {}).get(self.law, {}))
+
+    @property
+    def speed_limit_deg_s(self) -> float:
+        return float(self.scenario.get("controller", {}).get("joint_speed_limit_deg_s", 0.0))
+
+    def describe(self) -> str:
+        """The law with its gains and speed limit, e.g. ``direct_two λ=0.5, ≤5°/s``."""
+        g = self.gains()
+        text = self.law
+        if g and len(set(g.values())) == 1:
+            text += f" λ={next(iter(g.values())):g}"
+        elif g:
+            text += " " + ", ".join(f"{k}={v:g}" for k, v in g.items())
+        if self.speed_limit_deg_s > 0:
+            text += f", ≤{self.speed_limit_deg_s:g}°/s"
+        return text
 
     def true_px(self, camera: int):
         """(2, N, T) true pixel trajectories of every marker in one camera."""
@@ -50,32 +103,107 @@ class Run:
         """(2, T) bool: face turned away from each camera."""
         return self.log["monitor_visibility_cosine"] <= 0
 
+    # -- the centre A_c and the tool pose ---------------------------------------------------
+
+    def tool_poses(self):
+        """R_WT (T, 3, 3) and p_WT (T, 3) from the monitor's face centre and rotation."""
+        R = self.log["monitor_tool_rotation"].T.reshape(-1, 3, 3)
+        c = self.log["monitor_centre"].T
+        p = c - R @ self.log["X_TF"][:3, 3]
+        return R, p
+
+    def centre_in_tool(self) -> np.ndarray:
+        """(3,) the controller's centre A_c in the tool frame (face origin for old logs)."""
+        if "p_TM" not in self.log:
+            return self.log["X_TF"][:3, 3]
+        k = int(self.scenario.get("trajectory", {}).get("centre_marker", -1))
+        p_TM = self.log["p_TM"]
+        return p_TM[:, k] if k >= 0 else p_TM[:, self.log["on_face"].astype(bool)].mean(axis=1)
+
+    def centre_path(self) -> np.ndarray:
+        """(T, 3) world path of A_c (m)."""
+        R, p = self.tool_poses()
+        return R @ self.centre_in_tool() + p
+
+    def centre_line(self):
+        """A_c at the start and at the goal, world (m)."""
+        c = self.centre_in_tool()
+        X0, X1 = self.log["X_WT_start"], self.log["X_WT_goal"]
+        return X0[:3, :3] @ c + X0[:3, 3], X1[:3, :3] @ c + X1[:3, 3]
+
+    def centre_line_coordinates(self):
+        """(T,) progress along the start-goal line and (T,) distance from it (m)."""
+        a0, a1 = self.centre_line()
+        d = a1 - a0
+        L = float(np.linalg.norm(d))
+        rel = self.centre_path() - a0
+        if L < 1e-9:
+            return np.zeros(len(rel)), np.linalg.norm(rel, axis=1)
+        u = d / L
+        s = rel @ u
+        # distance from the segment (beyond the ends: from the end point)
+        foot = np.clip(s, 0.0, L)[:, None] * u
+        return s, np.linalg.norm(rel - foot, axis=1)
+
+    def centre_line_deviation_mm(self) -> float:
+        """Largest distance of A_c from its straight start-goal segment (mm)."""
+        return float(self.centre_line_coordinates()[1].max() * 1e3)
+
+    def guidance(self):
+        """(t, {name: |error|}) of the generator's log at valid samples, or None.
+
+        t is each frame's capture time (the errors describe that frame), so that they
+        line up with the ground truth at the same instant.
+        """
+        if "guidance_t" not in self.log:
+            return None
+        from projservo_drake.systems.generator import GuidanceLayout
+
+        g = self.log["guidance"]
+        ok = g[0] == 0
+        t_capture = g[GuidanceLayout(len(self.log["q_start"])).slices["t_capture"].start]
+        return t_capture[ok], {k: np.abs(g[r, ok]) for k, r in _GUIDANCE_ERRORS.items()}
+
 
 def _save(fig, out):
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
+    fig.savefig(out, dpi=90)
     plt.close(fig)
     return out
 
 
-def image_trajectories(folders, out, *, title="Marker image trajectories"):
-    """Figs 5/8: markers' image paths in both cameras, per law (rows).
+def _runs(folders, labels):
+    labels = list(labels) if labels is not None else [None] * len(folders)
+    return [Run(f, label=lab) for f, lab in zip(folders, labels)]
 
-    Samples where the face is turned away from that camera are drawn red.
+
+def image_trajectories(folders, out, *, labels=None, title="Marker image trajectories"):
+    """Figs 5/8: markers' true image paths in both cameras, one row per run.
+
+    Samples where the face is turned away from that camera are marked red;
+    the two markers off the face plane are drawn dashed.
     """
-    runs = [Run(f) for f in folders]
-    fig, axes = plt.subplots(len(runs), 2, figsize=(10, 4.2 * len(runs)), squeeze=False)
+    runs = _runs(folders, labels)
+    fig, axes = plt.subplots(
+        len(runs), 2, figsize=(9, 3.9 * len(runs)), squeeze=False, layout="constrained"
+    )
     for r, run in enumerate(runs):
         w, h = run.log.get("image_size", np.array([640, 480]))
+        on_face = run.log["on_face"].astype(bool)
         for c in range(2):
             ax = axes[r, c]
             uv = run.true_px(c)
             occ = run.occluded[c]
             for i in range(uv.shape[1]):
-                ax.plot(uv[0, i], uv[1, i], "-", lw=0.8, color="tab:blue", alpha=0.7)
-                ax.plot(uv[0, i, occ], uv[1, i, occ], ".", ms=2, color="red")
+                style = "-" if on_face[i] else "--"
+                ax.plot(uv[0, i], uv[1, i], style, lw=0.8, color="tab:blue", alpha=0.75)
             ax.plot(uv[0, :, 0], uv[1, :, 0], "o", mfc="none", color="k", label="start")
+            ax.plot(
+                uv[0, :, -1], uv[1, :, -1], "s", ms=4, mfc="none", color="tab:blue", label="end"
+            )
+            for i in range(uv.shape[1]):
+                ax.plot(uv[0, i, occ], uv[1, i, occ], ".", ms=3, color="red")
             gu, gv = run.goal_px(c)
             ax.plot(gu, gv, "x", color="green", label="goal")
             gu, gv = gu[np.isfinite(gu)], gv[np.isfinite(gv)]
@@ -87,47 +215,57 @@ def image_trajectories(folders, out, *, title="Marker image trajectories"):
             ax.set_xlim(max(0, us.min() - pad), min(w, us.max() + pad))
             ax.set_ylim(min(h, vs.max() + pad), max(0, vs.min() - pad))
             ax.set_aspect("equal")
+            ax.set_xlabel("u (px)", fontsize=8)
+            ax.set_ylabel("v (px)", fontsize=8)
+            ax.tick_params(labelsize=7)
             status = run.metrics.get("status")
             ax.set_title(
-                f"{run.label}, {CAMERA_NAMES[c]}\n{status}, face turned away in {occ.sum()} frames",
+                f"{run.label}, {CAMERA_NAMES[c]}: {status}\n"
+                f"face turned away in {int(occ.sum())} of {occ.size} samples",
                 fontsize=9,
             )
             if r == 0 and c == 0:
                 ax.plot([], [], ".", color="red", label="face turned away")
-                ax.legend(loc="lower left", fontsize=7)
+                ax.legend(loc="best", fontsize=7)
     fig.suptitle(title)
     return _save(fig, out)
 
 
-def centre_paths(folders, out, *, labels=None, title="Face-centre path"):
-    """Fig 9: the face centre's deviation from the straight start-goal line over time
-    and its path seen along the rig's roll axis."""
-    runs = [Run(f) for f in folders]
-    labels = labels or [r.label for r in runs]
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
-    for run, lab in zip(runs, labels):
-        dev = run.log["monitor_centre_deviation_m"][0] * 1e3
-        a1.plot(run.t, dev, label=f"{lab} (max {dev.max():.1f} mm)")
-        c = run.log["monitor_centre"]
-        a2.plot((c[0] - c[0, 0]) * 1e3, (c[2] - c[2, 0]) * 1e3, label=lab)
+def centre_paths(
+    folders, out, *, labels=None, title="Centre A_c: deviation from the straight line"
+):
+    """Figs 8/9: the centre A_c's distance from its straight start-goal segment over
+    time, and its path in line coordinates (progress along, distance from the line)."""
+    runs = _runs(folders, labels)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
+    for run in runs:
+        s, d = run.centre_line_coordinates()
+        name = run.label if labels is not None else run.describe()
+        a1.plot(run.t, d * 1e3, label=f"{name} (max {d.max() * 1e3:.1f} mm)")
+        a2.plot(s * 1e3, d * 1e3, label=name)
+    a0, a1_ = runs[0].centre_line()
+    length = np.linalg.norm(a1_ - a0) * 1e3
     a1.set_xlabel("time (s)")
-    a1.set_ylabel("distance from the straight line (mm)")
+    a1.set_ylabel("distance of A_c from the line (mm)")
     a1.legend(fontsize=7)
-    a2.set_xlabel("x - x0 (mm)")
-    a2.set_ylabel("z - z0 (mm)")
-    a2.set_aspect("equal", adjustable="datalim")
-    a2.set_title("centre path (world x-z)")
+    a1.grid(True, alpha=0.3)
+    a2.axvline(0, color="gray", lw=0.8)
+    a2.axvline(length, color="gray", lw=0.8)
+    a2.set_xlabel(f"progress along the start-goal line (mm; goal at {length:.1f})")
+    a2.set_ylabel("distance from the line (mm)")
+    a2.grid(True, alpha=0.3)
     fig.suptitle(title)
     return _save(fig, out)
 
 
 def euclidean_task_angles(run: Run):
-    """Ground truth (T, 4): centre distance (m), hinge, planar and total angles (rad)."""
+    """Ground truth (T, 4): |A_c - A_c*| (m), hinge, planar and total angles (rad)."""
     R = run.log["monitor_tool_rotation"].T.reshape(-1, 3, 3)
     X_TF = run.log["X_TF"]
     Rg = run.log["X_WT_goal"][:3, :3] @ X_TF[:3, :3]
     n_goal = Rg[:, 2]
-    c_goal = (run.log["X_WT_goal"] @ X_TF)[:3, 3]
+    c_goal = run.centre_line()[1]
+    centre = run.centre_path()
     out = []
     for k in range(len(R)):
         RF = R[k] @ X_TF[:3, :3]
@@ -145,39 +283,81 @@ def euclidean_task_angles(run: Run):
             Rh = np.eye(3)
         Rp = Rg @ (Rh @ RF).T
         planar = float(np.arccos(np.clip((np.trace(Rp) - 1) / 2, -1, 1)))
-        c = run.log["monitor_centre"][:, k]
-        out.append([np.linalg.norm(c - c_goal), hinge, planar, total])
+        out.append([np.linalg.norm(centre[k] - c_goal), hinge, planar, total])
     return np.array(out)
 
 
-def control_errors(folder, out, *, title=None):
-    """Figs 10/11: the controller's errors over time (log scale), Euclidean truth overlaid.
+def _tau_scale(t_g, tau, t, truth_m):
+    """The unknown scale of τ (mm per projective unit): median of truth/τ where both are large."""
+    truth_at = np.interp(t_g, t, truth_m * 1e3)
+    big = (tau > 0.1 * tau.max()) & (truth_at > 0.1 * truth_at.max())
+    return float(np.median(truth_at[big] / tau[big])) if big.any() else float("nan")
 
-    Uses the generator's logged errors when the run has them (direct laws); the
-    Euclidean ground-truth hinge, planar and total angles are always drawn.
+
+def control_errors(folder, out, *, title=None):
+    """Figs 10/11: the law's control errors over time (log scale), Euclidean truth overlaid.
+
+    directTWO: (τ, θs); directTHREE: (τ, θr, θp); from the generator's log, with
+    the truth of the same quantities (|A_c - A_c*|, total, hinge and planar
+    angles) drawn black. τ is drawn times its fitted unknown scale. The grey
+    lines are the ideal decays exp(-λ t) of each gain, and the legend gives the
+    rate fitted on each projective error (:func:`fit_decay_rate`).
     """
     run = Run(folder)
     gt = euclidean_task_angles(run)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
-    a1.semilogy(run.t, np.maximum(gt[:, 0] * 1e3, 1e-3), "k-", label="|centre - goal| (mm, truth)")
-    names = {1: "hinge θr", 2: "planar θp", 3: "fused θs"}
-    for k, style in ((1, "--"), (2, ":"), (3, "-")):
+    gains = run.gains()
+    angles = {"direct_two": ("theta_s",), "direct_three": ("theta_r", "theta_p")}.get(
+        run.law, ("theta_r", "theta_p", "theta_s")
+    )
+    gain_of = {"tau": "translation", "theta_r": "hinge", "theta_p": "planar", "theta_s": "rotation"}
+    names = {"theta_r": "hinge θr", "theta_p": "planar θp", "theta_s": "fused θs"}
+    truth_col = {"theta_r": 1, "theta_p": 2, "theta_s": 3}
+    styles = {"theta_r": "--", "theta_p": ":", "theta_s": "-"}
+    colors = {"tau": "C0", "theta_r": "C1", "theta_p": "C2", "theta_s": "C3"}
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
+    a1.semilogy(run.t, np.maximum(gt[:, 0] * 1e3, 1e-3), "k-", label="|A_c - A_c*| (mm, truth)")
+    for key in angles:
         a2.semilogy(
-            run.t, np.maximum(np.degrees(gt[:, k]), 1e-3), "k" + style, label=f"{names[k]} (truth)"
+            run.t,
+            np.maximum(np.degrees(gt[:, truth_col[key]]), 1e-3),
+            "k" + styles[key],
+            label=f"{names[key]} (truth)",
         )
-    if "guidance_t" in run.log:
-        g = run.log["guidance"]
-        tg = run.log["guidance_t"]
-        ok = g[0] == 0
-        a1.semilogy(tg[ok], np.abs(g[1, ok]), "C0-", label="τ (projective, unknown scale)")
-        for k, (row, col) in enumerate(((2, "C1"), (3, "C2"), (4, "C3"))):
+    g = run.guidance()
+
+    def ideal(ax, t0, e0, key):
+        lam = gains.get(gain_of[key])
+        if lam:
+            tt = np.linspace(t0, run.t[-1], 50)
+            ax.semilogy(tt, e0 * np.exp(-lam * (tt - t0)), color="gray", lw=0.8, ls="-.")
+
+    if g is not None:
+        tg, e = g
+        scale = _tau_scale(tg, e["tau"], run.t, gt[:, 0])
+        rate = fit_decay_rate(tg, e["tau"])
+        a1.semilogy(
+            tg,
+            np.maximum(e["tau"] * scale, 1e-3),
+            colors["tau"],
+            label=f"τ × {scale:.0f} mm (projective; fitted rate {rate:.2f}/s)",
+        )
+        ideal(a1, tg[0], e["tau"][0] * scale, "tau")
+        for key in angles:
+            deg = np.degrees(e[key])
+            rate = fit_decay_rate(tg, e[key])
             a2.semilogy(
-                tg[ok],
-                np.maximum(np.degrees(np.abs(g[row, ok])), 1e-3),
-                col,
-                label=f"{names[k + 1]} (projective)",
+                tg,
+                np.maximum(deg, 1e-3),
+                colors[key],
+                lw=1.0,
+                label=f"{names[key]} (projective; fitted rate {rate:.2f}/s)",
             )
+            ideal(a2, tg[0], deg[0], key)
+    if gains:
+        lam = ", ".join(f"{k} {v:g}/s" for k, v in gains.items())
+        a2.plot([], [], color="gray", lw=0.8, ls="-.", label=f"exp(-λt), gains {lam}")
     a1.set_xlabel("time (s)")
+    a1.set_ylabel("mm")
     a1.set_title("translation error")
     a2.set_xlabel("time (s)")
     a2.set_ylabel("deg")
@@ -185,40 +365,75 @@ def control_errors(folder, out, *, title=None):
     for a in (a1, a2):
         a.legend(fontsize=7)
         a.grid(True, which="both", alpha=0.3)
-    fig.suptitle(title or f"Control errors — {run.label}")
+        lo = max(1e-2, a.get_ylim()[0])
+        a.set_ylim(lo, None)
+    status = run.metrics.get("status")
+    fig.suptitle(title or f"Control errors — {run.describe()} ({status})")
     return _save(fig, out)
 
 
-def image_errors(folders, out, *, title="Marker image errors"):
-    """Fig 12: max marker image error (px) of each camera over time."""
-    runs = [Run(f) for f in folders]
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for run in runs:
+def image_errors(folders, out, *, labels=None, title="Marker image errors"):
+    """Fig 12: each marker's image error (px) in both cameras over time, one panel per run.
+
+    Thin lines: every marker (left camera solid, right dashed); bold: the largest.
+    """
+    runs = _runs(folders, labels)
+    fig, axes = plt.subplots(
+        1, len(runs), figsize=(5.5 * len(runs), 4), squeeze=False, layout="constrained"
+    )
+    for ax, run in zip(axes[0], runs):
         e = run.log["monitor_image_error_px"]
         n = e.shape[0] // 2
-        ax.semilogy(run.t, e[:n].max(axis=0), label=f"{run.label} left")
-        ax.semilogy(run.t, e[n:].max(axis=0), "--", label=f"{run.label} right")
-    ax.axhline(1.0, color="gray", lw=0.8)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("max marker image error (px)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    ax.set_title(title)
+        for c, style in ((0, "-"), (1, "--")):
+            block = e[c * n : (c + 1) * n]
+            for i in range(n):
+                ax.semilogy(run.t, block[i], style, lw=0.5, color=f"C{i % 10}", alpha=0.7)
+            ax.semilogy(
+                run.t, block.max(axis=0), style, lw=1.8, color="k", label=f"max, {CAMERA_NAMES[c]}"
+            )
+        ax.axhline(1.0, color="gray", lw=0.8, label="1 px (convergence)")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("marker image error (px)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+        ax.set_title(f"{run.label}: {run.metrics.get('status')}", fontsize=9)
+    fig.suptitle(title)
     return _save(fig, out)
 
 
 def joint_trajectories(folders, out, *, labels=None, title="Joint trajectories"):
-    """Fig 13: joint angles over time, one panel per run."""
-    runs = [Run(f) for f in folders]
-    labels = labels or [r.label for r in runs]
-    fig, axes = plt.subplots(1, len(runs), figsize=(5.5 * len(runs), 3.8), squeeze=False)
-    for ax, run, lab in zip(axes[0], runs, labels):
+    """Fig 13: joint angles (top) and joint speeds (bottom) over time, one column per run."""
+    runs = _runs(folders, labels)
+    fig, axes = plt.subplots(
+        2,
+        len(runs),
+        figsize=(5.5 * len(runs), 6),
+        squeeze=False,
+        sharex="col",
+        layout="constrained",
+    )
+    for k, run in enumerate(runs):
         q = np.degrees(run.log["monitor_q"])
+        speed = np.degrees(np.abs(run.log["monitor_joint_speed"]))
+        top, bottom = axes[0, k], axes[1, k]
         for j in range(q.shape[0]):
-            ax.plot(run.t, q[j], label=f"q{j + 1}")
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel("deg")
-        ax.set_title(lab)
-        ax.legend(fontsize=7, ncol=3)
+            top.plot(run.t, q[j], color=f"C{j}", label=f"q{j + 1}")
+            bottom.plot(run.t, speed[j], color=f"C{j}", lw=0.8)
+        # The goal angle, shifted by whole turns to the one the arm actually approached.
+        q_goal = np.degrees(run.log["q_goal"])
+        q_goal += 360.0 * np.round((q[:, -1] - q_goal) / 360.0)
+        for j in range(q.shape[0]):
+            top.plot(run.t[-1], q_goal[j], "x", color=f"C{j}")
+        if run.speed_limit_deg_s > 0:
+            bottom.axhline(run.speed_limit_deg_s, color="k", lw=0.8, ls="--", label="limit")
+            bottom.legend(fontsize=7)
+        top.set_ylabel("joint angle (deg; x: goal)")
+        bottom.set_ylabel("|joint speed| (deg/s)")
+        bottom.set_xlabel("time (s)")
+        name = run.label if labels is not None else run.describe()
+        top.set_title(f"{name}: {run.metrics.get('status')}", fontsize=9)
+        top.legend(fontsize=7, ncol=3)
+        for a in (top, bottom):
+            a.grid(True, alpha=0.3)
     fig.suptitle(title)
     return _save(fig, out)
