@@ -5,8 +5,8 @@ axis), 0.06 m past the flange. Six markers lie on the face in an asymmetric
 pattern (no rotation in the plane maps it onto itself), two more stand off the
 face plane on posts, because a 4x4 homography cannot be estimated from coplanar
 points. Each marker is a small sphere of its own colour and an SDFormat frame
-`marker_K`; frame `face` has its origin at the face centre and its z axis along
-the outward normal. Run `python models/tool/make_tool.py` to regenerate.
+`marker_K`; frame `face` has its origin at the centroid of the face markers'
+centres (in their plane) and its z axis along the outward normal. Run `python models/tool/make_tool.py` to regenerate.
 """
 
 from pathlib import Path
@@ -50,6 +50,10 @@ def _sphere(k, xyz):
 
 
 def main():
+    # The face frame sits at the centroid of the face markers' centres: the centre
+    # A_c that the projective laws steer is the face centre of the task and metrics.
+    cx = sum(x for x, _ in FACE_MARKERS) / len(FACE_MARKERS)
+    cy = sum(y for _, y in FACE_MARKERS) / len(FACE_MARKERS)
     markers = [(x, y, FACE_Z + RADIUS) for x, y in FACE_MARKERS]
     markers += [(x, y, FACE_Z + z) for x, y, z in OFF_FACE_MARKERS]
     visuals = "".join(_sphere(k, p) for k, p in enumerate(markers))
@@ -104,7 +108,7 @@ def main():
       </collision>
     </link>
     <frame name="face" attached_to="tool">
-      <pose>0 0 {FACE_Z} 0 0 0</pose>
+      <pose>{cx:.6g} {cy:.6g} {FACE_Z + RADIUS} 0 0 0</pose>
     </frame>
 {frames}  </model>
 </sdf>

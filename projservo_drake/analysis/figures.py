@@ -238,21 +238,40 @@ def centre_paths(
     time, and its path in line coordinates (progress along, distance from the line)."""
     runs = _runs(folders, labels)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
+    a0, a1_ = runs[0].centre_line()
+    length = np.linalg.norm(a1_ - a0) * 1e3
+    # A pure rotation about A_c has no line: draw A_c's path itself instead, in the
+    # plane of its two largest displacement directions.
+    point_task = bool(length < 1.0)
+    basis = None
     for run in runs:
         s, d = run.centre_line_coordinates()
         name = run.label if labels is not None else run.describe()
         a1.plot(run.t, d * 1e3, label=f"{name} (max {d.max() * 1e3:.1f} mm)")
-        a2.plot(s * 1e3, d * 1e3, label=name)
-    a0, a1_ = runs[0].centre_line()
-    length = np.linalg.norm(a1_ - a0) * 1e3
+        if point_task:
+            c = (run.centre_path() - a0) * 1e3
+            if basis is None:
+                _, _, vt = np.linalg.svd(c - c.mean(axis=0), full_matrices=False)
+                basis = vt[:2]
+            xy = c @ basis.T
+            a2.plot(xy[:, 0], xy[:, 1], label=name)
+        else:
+            a2.plot(s * 1e3, d * 1e3, label=name)
     a1.set_xlabel("time (s)")
     a1.set_ylabel("distance of A_c from the line (mm)")
     a1.legend(fontsize=7)
     a1.grid(True, alpha=0.3)
-    a2.axvline(0, color="gray", lw=0.8)
-    a2.axvline(length, color="gray", lw=0.8)
-    a2.set_xlabel(f"progress along the start-goal line (mm; goal at {length:.1f})")
-    a2.set_ylabel("distance from the line (mm)")
+    if point_task:
+        a2.plot([0], [0], "k+", ms=12, label="start = goal")
+        a2.set_aspect("equal", adjustable="datalim")
+        a2.set_xlabel("A_c displacement, 1st principal direction (mm)")
+        a2.set_ylabel("2nd principal direction (mm)")
+        a2.set_title("A_c path (the task turns the face about A_c)", fontsize=9)
+    else:
+        a2.axvline(0, color="gray", lw=0.8)
+        a2.axvline(length, color="gray", lw=0.8)
+        a2.set_xlabel(f"progress along the start-goal line (mm; goal at {length:.1f})")
+        a2.set_ylabel("distance from the line (mm)")
     a2.grid(True, alpha=0.3)
     fig.suptitle(title)
     return _save(fig, out)
