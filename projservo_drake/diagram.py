@@ -63,13 +63,15 @@ class ClosedLoop:
     guidance_log: object = None
 
 
-def goal_images(scenario: Scenario, world: World, X_WT_goal) -> np.ndarray:
+def goal_images(scenario: Scenario, world: World, X_WT_goal, q_goal=None) -> np.ndarray:
     """The goal stereo observation: the mean of ``goal.frames`` captures at the goal.
 
     The goal is shown to the rig as images (the arm, or a teacher, holds the
     tool at the goal); averaging a few static frames is what a user would do
     and keeps the target's pixel noise at ``noise_px / sqrt(frames)``.
     """
+    if scenario.sensor.kind == "rendered" and q_goal is not None:
+        return rendered_goal_images(scenario, q_goal)
     s = scenario.sensor
     g = scenario.task.goal
     noise = s.noise_px if g.noisy_goal_images else 0.0
@@ -80,6 +82,23 @@ def goal_images(scenario: Scenario, world: World, X_WT_goal) -> np.ndarray:
     uv2 = np.mean([f[1][0] for f in frames], axis=0)
     v1 = np.all([f[0][1] for f in frames], axis=0)
     v2 = np.all([f[1][1] for f in frames], axis=0)
+    return pack_observation(uv1, uv2, v1, v2, 0.0)
+
+
+def rendered_goal_images(scenario: Scenario, q_goal) -> np.ndarray:
+    """Goal images of the rendered sensor: the goal pose rendered, markers detected.
+
+    The same cameras, engine and detector as the loop's, so the target and the
+    current observations carry the same detection bias.
+    """
+    from projservo_drake.systems.rendered import OfflineStereoRenderer, marker_palette
+    from projservo_drake.vision.detector import detect_markers
+
+    renderer = OfflineStereoRenderer(scenario)
+    palette = marker_palette(renderer.world)
+    (rgba1, _), (rgba2, _) = renderer.render(q_goal, depth=False)
+    uv1, v1 = detect_markers(rgba1, palette)
+    uv2, v2 = detect_markers(rgba2, palette)
     return pack_observation(uv1, uv2, v1, v2, 0.0)
 
 
@@ -178,7 +197,7 @@ def build_closed_loop(
         reconstruction.set_name("projective_reconstruction")
         builder.Connect(sensor.GetOutputPort("observations"), reconstruction.get_input_port(0))
 
-    goal_obs = goal_images(scenario, world, X_WT_goal)
+    goal_obs = goal_images(scenario, world, X_WT_goal, q_goal)
     goal_src = builder.AddSystem(ConstantVectorSource(goal_obs))
     goal_src.set_name("goal_images")
 

@@ -56,7 +56,8 @@ class RigConfig:
 
 @dataclass
 class SensorConfig:
-    # "ideal": projected marker centres. ("rendered" comes with rendering.)
+    # "ideal": projected marker centres; "rendered": VTK-rendered images and an
+    # OpenCV colour-blob detector (same output).
     kind: str = "ideal"
     # Frame rate (Hz).
     rate_hz: float = 25.0
@@ -466,6 +467,11 @@ def validate(s: Scenario) -> None:
         _finite(fa.outlier_prob) and 0 <= fa.outlier_prob <= 1,
         "faults.outlier_prob",
         "must be in [0, 1]",
+    )
+    _check(
+        se.kind == "ideal" or (fa.drop_prob == 0 and fa.outlier_prob == 0),
+        "faults.drop_prob",
+        "dropped frames and outliers are simulated by the ideal sensor only (sensor.kind: ideal)",
     )
     _check(fa.bump_camera in (1, 2), "faults.bump_camera", "must be 1 or 2")
     _check(
