@@ -120,6 +120,7 @@ def main() -> int:
     for name, med, p90 in rows:
         print(f"{name:<36} {med:>10.1f} {p90:>10.1f}")
     print("target: direct_two <= 150 us median")
+    print(f"load average (1, 5, 15 min): {os.getloadavg()}")
     if args.json:
         print(json.dumps({"direct_two_step_us": rows[0][1], "stacked_pinv_step_us": rows[1][1]}))
     return 0

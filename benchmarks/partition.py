@@ -7,6 +7,7 @@ last stdout line is ``{"partition_us": ...}`` (median µs of partition + visibil
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -69,6 +70,7 @@ def main(argv=None):
     print(f"{'what':<26}{'median us':>12}{'p10 us':>10}{'p90 us':>10}")
     for name, med, p10, p90 in rows:
         print(f"{name:<26}{med:>12.1f}{p10:>10.1f}{p90:>10.1f}")
+    print(f"load average (1, 5, 15 min): {os.getloadavg()}")
     if args.json:
         print(json.dumps({"partition_us": round(float(rows[1][1]), 1)}))
 

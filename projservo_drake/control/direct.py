@@ -27,8 +27,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dgels as _dgels
 
 from projservo_drake.projective import lie
+
+# |R_jj| / max |R_jj| of the operators' QR below which they are treated as rank deficient.
+_QR_RANK_RTOL = 1e-8
 
 
 class ControlError(ValueError):
@@ -123,9 +127,24 @@ def fused_rotation(partition, ops_q: np.ndarray) -> tuple[np.ndarray, np.ndarray
     Hs, ts = lie.fuse_rotations(partition.hinge.H_hat, tr, partition.planar.H_hat, tp)
     if ts == 0.0:
         return np.zeros(n), np.zeros((4, 4)), 0.0
+    return _operator_coordinates(ops_q, Hs), Hs, float(ts)
+
+
+def _operator_coordinates(ops_q: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """q (n,) minimizing ``||Σ_j q_j Ĥ_j|Q - H||_F``: least squares on the (16, n) operators.
+
+    LAPACK's QR solver (dgels) called directly: numpy's lstsq costs ~8x more on these sizes.
+    The operators at a regular configuration have full column rank (``|R_jj|`` of the QR far
+    from 0); near a rank deficiency, or if the solve fails, numpy's minimum-norm lstsq
+    solution is used instead.
+    """
+    n = ops_q.shape[0]
     W = ops_q.reshape(n, 16).T
-    q, *_ = np.linalg.lstsq(W, Hs.ravel(), rcond=None)
-    return q, Hs, float(ts)
+    qr, x, info = _dgels(W, H.reshape(16))
+    r = np.abs(qr.diagonal()).tolist()
+    if info != 0 or min(r) <= _QR_RANK_RTOL * max(r) or not np.isfinite(x).all():
+        return np.linalg.lstsq(W, H.ravel(), rcond=None)[0]
+    return x[:n]
 
 
 def _positive(theta: float):

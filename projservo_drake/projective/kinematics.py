@@ -10,6 +10,7 @@ The Jacobians run in the control loop: they are batched matrix products, with no
 Python loop over points.
 """
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,6 +33,8 @@ class ProjectiveKinematics:
     prismatic: np.ndarray | None = None
     _H_hat2: np.ndarray = field(init=False, repr=False)
     _any_prismatic: bool = field(init=False, repr=False)
+    _basis: np.ndarray = field(init=False, repr=False)
+    _prismatic_list: list = field(init=False, repr=False)
 
     def __post_init__(self):
         self.H_hat = np.array(self.H_hat, dtype=float)
@@ -45,6 +48,12 @@ class ProjectiveKinematics:
         # Ĥ² is all the closed-form exponential [8] needs beyond Ĥ: precompute it.
         self._any_prismatic = bool(self.prismatic.any())
         self._H_hat2 = np.where(self.prismatic[:, None, None], 0.0, self.H_hat @ self.H_hat)
+        # (n, 6, 16): [I, Ĥ_j, Ĥ_j², I, Ĥ_j^T, Ĥ_j²^T] flattened, so that exp(dq Ĥ_j) and
+        # exp(-dq Ĥ_j)^T of every joint are one product with their coefficients.
+        I = np.broadcast_to(_I4, (n, 4, 4))
+        Ht, H2t = self.H_hat.transpose(0, 2, 1), self._H_hat2.transpose(0, 2, 1)
+        self._basis = np.stack((I, self.H_hat, self._H_hat2, I, Ht, H2t), axis=1).reshape(n, 6, 16)
+        self._prismatic_list = self.prismatic.tolist()
 
     @property
     def n(self) -> int:
@@ -74,18 +83,22 @@ class ProjectiveKinematics:
 
     def forward_and_operators(self, q) -> tuple[np.ndarray, np.ndarray]:
         """(H̄(q) (4, 4), Ĥ_j|Q (n, 4, 4)) sharing one pass over the chain [10], [25]."""
-        E, Einv = self._joint_exps(q)
         n = self.n
-        # G_prev[j] = H̄_{j-1}(Q), Ginv_prev[j] its inverse, built from the exact
-        # inverses exp(-dq Ĥ) rather than by a matrix inversion.
-        G_prev = np.empty((n, 4, 4))
-        Ginv_prev = np.empty((n, 4, 4))
-        G_prev[0] = _I4
-        Ginv_prev[0] = _I4
+        dq = (np.asarray(q, float) - self.q_home).tolist()
+        # exp(dq_j Ĥ_j) = I + α Ĥ_j + β Ĥ_j² and exp(-dq_j Ĥ_j)^T, (n, 2, 16) by one product.
+        coef = []
+        for x, prismatic in zip(dq, self._prismatic_list):
+            al, be = (x, 0.0) if prismatic else (math.sin(x), 1.0 - math.cos(x))
+            coef.append(((1.0, al, be, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0, -al, be)))
+        Eb = (np.array(coef) @ self._basis).reshape(n, 2, 4, 4)
+        # S[j] = (H̄_{j-1}(Q), H̄_{j-1}(Q)^-T): both chains advance by one batched product,
+        # S[j] = S[j-1] @ (E_{j-1}, E_{j-1}^-T), with the exact inverses exp(-dq Ĥ) rather than a
+        # matrix inversion.
+        S = np.empty((n, 2, 4, 4))
+        S[0] = _I4
         for j in range(1, n):
-            np.matmul(G_prev[j - 1], E[j - 1], out=G_prev[j])
-            np.matmul(Einv[j - 1], Ginv_prev[j - 1], out=Ginv_prev[j])
-        return G_prev[n - 1] @ E[n - 1], G_prev @ self.H_hat @ Ginv_prev
+            np.matmul(S[j - 1], Eb[j - 1], out=S[j])
+        return S[n - 1, 0] @ Eb[n - 1, 0], (S[:, 0] @ self.H_hat) @ S[:, 1].transpose(0, 2, 1)
 
     def operators_at(self, q) -> np.ndarray:
         """Ĥ_j|Q = H̄_{j-1}(Q) Ĥ_j H̄_{j-1}(Q)^-1, (n, 4, 4) [25]."""

@@ -10,6 +10,8 @@ generator ``Ĥ`` (4, 4) is conjugate to a Euclidean twist:
 Every function is frame-free: it only uses identities that survive conjugation.
 """
 
+import math
+
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -148,14 +150,16 @@ def fuse_rotations(Hr_hat, theta_r, Hp_hat, theta_p) -> tuple[np.ndarray, float]
     """
     Hr_hat = np.asarray(Hr_hat, float)
     Hp_hat = np.asarray(Hp_hat, float)
-    sr, cr = np.sin(0.5 * theta_r), np.cos(0.5 * theta_r)
-    sp, cp = np.sin(0.5 * theta_p), np.cos(0.5 * theta_p)
+    sr, cr = math.sin(0.5 * theta_r), math.cos(0.5 * theta_r)
+    sp, cp = math.sin(0.5 * theta_p), math.cos(0.5 * theta_p)
     RP = Hr_hat @ Hp_hat
-    X = (sr * cp) * Hr_hat + (cr * sp) * Hp_hat + (sr * sp) * (RP - Hp_hat @ Hr_hat)
-    cos_half = cr * cp + sr * sp * 0.5 * np.trace(RP)
-    sin_half = rotation_operator_scale(X)
-    theta_s = 2.0 * np.arctan2(sin_half, cos_half)
-    if sin_half < 1e-14 or theta_s >= 2.0 * np.pi:
+    # One product for the three terms: (a, b, c) @ [Ĥr; Ĥp; [Ĥr, Ĥp]] (flattened).
+    basis = np.array((Hr_hat.ravel(), Hp_hat.ravel(), (RP - Hp_hat @ Hr_hat).ravel()))
+    X = (np.array((sr * cp, cr * sp, sr * sp)) @ basis).reshape(4, 4)
+    cos_half = cr * cp + sr * sp * 0.5 * float(RP.trace())
+    sin_half = math.sqrt(max(-0.5 * float(np.vdot(X, X.T)), 0.0))  # rotation_operator_scale
+    theta_s = 2.0 * math.atan2(sin_half, cos_half)
+    if sin_half < 1e-14 or theta_s >= 2.0 * math.pi:
         return Hr_hat.copy(), 0.0
     return X / sin_half, float(theta_s)
 

@@ -42,9 +42,11 @@ Conventions followed here (notes section 5, with the choices they leave open):
   invisible anyway. A face already in the target plane but backside-up gets θr = π about the line
   from the centre to the face marker farthest from it.
 
-Performance: the partition runs in the control loop (target <= ~100 µs): plain numpy on
-4-vectors and 4 x 4 operators, closed forms in Python floats where numpy's per-call overhead
-would dominate, the kernels from 6 x 6 Gram matrices by LAPACK's dsyev called directly.
+Performance: the partition runs in the control loop, so its cost is the number of numpy calls
+(each ~1-4 µs on these sizes, far above its arithmetic): the 4-vector closed forms are Python
+floats, the Jacobian rows of all five primitives are one product, the three 6 x 6 Gram matrices
+one more, their kernels come from LAPACK's dsyev called directly, and the exponentials are
+coefficient rows times one [I, Ĥ, Ĥ²] basis.
 """
 
 from __future__ import annotations
@@ -139,30 +141,6 @@ def gcross(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
     )
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / math.sqrt(float(v @ v))
-
-
-def _axis_planes(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """(2, 4) orthonormal planes through the line of the unit points x, y (kernel of [x; y])."""
-    yo = y - float(x @ y) * x
-    yo = yo / math.sqrt(float(yo @ yo))
-    # The basis vector farthest from span(x, y) (its squared distance is >= 1/2).
-    k = int(np.argmin(x * x + yo * yo))
-    p1 = _unit(gcross(x, yo, _I4[k]))
-    p2 = _unit(gcross(x, yo, p1))
-    return np.array([p1, p2])
-
-
-def _rot(H: np.ndarray, H2: np.ndarray, theta: float) -> np.ndarray:
-    return _I4 + math.sin(theta) * H + (1.0 - math.cos(theta)) * H2
-
-
-def _gram(JT: np.ndarray, d: np.ndarray) -> np.ndarray:
-    Je = JT * d[:, None]
-    return Je @ Je.T
-
-
 def _wrap(theta: float) -> float:
     """Angle in (-π, π]."""
     return math.pi - (math.pi - theta) % (2.0 * math.pi)
@@ -237,11 +215,16 @@ def planar_angle(Hp: np.ndarray, A: np.ndarray, A_target: np.ndarray) -> float:
     equations cannot be pooled). The unit directions are averaged with the squared radius as
     weight, so that markers near the axis count little.
     """
+    Hp = np.asarray(Hp, float)
+    return _planar_angle(Hp, Hp @ Hp, A, A_target)
+
+
+def _planar_angle(Hp, Hp2, A, A_target) -> float:
     K = A.shape[1]
     Z = np.empty((3, 4, K))
     np.matmul(Hp, A, out=Z[0])  # v
-    np.matmul(Hp, Z[0], out=Z[1])  # -u
-    np.matmul(Hp @ Hp, A_target, out=Z[2])  # -r
+    np.matmul(Hp2, A, out=Z[1])  # -u
+    np.matmul(Hp2, A_target, out=Z[2])  # -r
     g = np.einsum("aik,bik->abk", Z, Z).reshape(9, K).tolist()
     sc = ss = 0.0
     for k in range(K):
@@ -265,57 +248,11 @@ def _worst(*ms: Mechanism) -> str:
     return OK
 
 
-def _oriented_plane(F: np.ndarray) -> np.ndarray:
-    a = _dsyev(F @ F.T)[1][:, 0]
-    c = F[:, :3].T.tolist()
-    g = _gcross_l(c[0], c[1], c[2])
-    al = a.tolist()
-    return a if g[0] * al[0] + g[1] * al[1] + g[2] * al[2] + g[3] * al[3] >= 0.0 else -a
+# --- the same closed forms on lists of Python floats (the partition's inner loop) -------------
 
 
-_T16 = np.arange(16).reshape(4, 4).T.ravel()  # flat index of the transpose
-_KINDS = (TRANSLATION, REVOLUTION, PLANAR_REVOLUTION)
-
-
-def _mechanisms(ops_q, opsf, d, lam, V, rtol, singular_rtol) -> list[Mechanism]:
-    """The three mechanisms from batched Gram eigen-decompositions (see mechanism_from_gram)."""
-    v = V[:, :, 0] * d
-    H = v @ opsf
-    fixing = np.sqrt(np.einsum("ij,ij->i", H, H)).tolist()
-    s2 = (-0.5 * np.einsum("ij,ij->i", H, H[:, _T16])).tolist()
-    sv = np.sqrt(np.maximum(lam[:, ::-1], 0.0))
-    svl = sv.tolist()
-    vl = v.tolist()
-    k = [0.0, 0.0, 0.0]
-    status = [OK, OK, OK]
-    for i in range(3):
-        st = mech.classify(svl[i], fixing[i], rtol, singular_rtol)
-        if st == OK:
-            if i == 0:
-                ki = 1.0 / math.sqrt(sum(x * x for x in vl[i]))
-            elif s2[i] > 0.0:
-                ki = 1.0 / math.sqrt(s2[i])
-            else:
-                st, ki = NOT_REACHABLE, 0.0
-            k[i] = ki if max(vl[i], key=abs) >= 0.0 else -ki
-        status[i] = st
-    kk = np.array(k)[:, None]
-    q = v * kk
-    Hk = (H * kk).reshape(3, 4, 4)
-    return [
-        Mechanism(
-            _KINDS[i],
-            q[i],
-            Hk[i],
-            status[i],
-            sv[i],
-            q[i][:, None] if status[i] == OK else V[i][:, :1] * d[:, None],
-        )
-        for i in range(3)
-    ]
-
-
-def _gcross_l(x, y, z):
+def _gcross_l(x, y, z) -> list:
+    """gcross of three 4-lists, as a list."""
     x0, x1, x2, x3 = x
     y0, y1, y2, y3 = y
     z0, z1, z2, z3 = z
@@ -331,6 +268,61 @@ def _gcross_l(x, y, z):
         -(x0 * m13 - x1 * m03 + x3 * m01),
         x0 * m12 - x1 * m02 + x2 * m01,
     ]
+
+
+def _dot(x, y) -> float:
+    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2] + x[3] * y[3]
+
+
+def _scaled(x, k: float) -> list:
+    return [x[0] * k, x[1] * k, x[2] * k, x[3] * k]
+
+
+def _unit_l(x) -> list:
+    return _scaled(x, 1.0 / math.sqrt(_dot(x, x)))
+
+
+def _vec_mat(x, H) -> list:
+    """x^T H for a 4-list x and a flat (16,) row-major list H."""
+    x0, x1, x2, x3 = x
+    return [x0 * H[j] + x1 * H[4 + j] + x2 * H[8 + j] + x3 * H[12 + j] for j in range(4)]
+
+
+def _mat_vec(H, x) -> list:
+    """H x for a flat (16,) row-major list H and a 4-list x."""
+    x0, x1, x2, x3 = x
+    return [H[i] * x0 + H[i + 1] * x1 + H[i + 2] * x2 + H[i + 3] * x3 for i in (0, 4, 8, 12)]
+
+
+def _axis_planes_l(x, y) -> tuple[list, list]:
+    """Two orthonormal planes through the line of the unit points x, y (kernel of [x; y])."""
+    c = _dot(x, y)
+    yo = _unit_l([y[i] - c * x[i] for i in range(4)])
+    # The basis vector farthest from span(x, y) (its squared distance is >= 1/2).
+    k = min(range(4), key=lambda i: x[i] * x[i] + yo[i] * yo[i])
+    e = [0.0, 0.0, 0.0, 0.0]
+    e[k] = 1.0
+    p1 = _unit_l(_gcross_l(x, yo, e))
+    return p1, _unit_l(_gcross_l(x, yo, p1))
+
+
+def _pixel_gap2(Pl, x, y) -> float:
+    """Largest squared pixel distance, over the cameras' rows Pl (6 4-lists), of points x, y."""
+    worst = 0.0
+    for c in (0, 3):
+        zx, zy = _dot(Pl[c + 2], x), _dot(Pl[c + 2], y)
+        du = _dot(Pl[c], x) / zx - _dot(Pl[c], y) / zy
+        dv = _dot(Pl[c + 1], x) / zx - _dot(Pl[c + 1], y) / zy
+        worst = max(worst, du * du + dv * dv)
+    return worst
+
+
+_KINDS = (TRANSLATION, REVOLUTION, PLANAR_REVOLUTION)
+# Rows of the stacked primitive products (n, 2, 4, 5) (plane rows Ĥ^T z, point rows Ĥ z, for the
+# columns z = a, p1, p2, A_c, X2) that each primitive uses, and the primitives of each mechanism.
+_ROW_OF = np.array([0, 0, 0, 1, 1])
+_COL_OF = np.arange(5)
+_FIRST, _SECOND = (1, 3, 0), (2, 4, 3)  # translation [14]: p1, p2; hinge [15]: A_c, X2; planar [16]
 
 
 def partition(
@@ -359,168 +351,192 @@ def partition(
         constant over a run, so callers in a loop should pass it.
     """
     n = ops_q.shape[0]
-    ai = plane_at_infinity(ops_q) if a_inf is None else np.asarray(a_inf, float)
-    F = A[:, face]
-    Fs = A_target[:, face]
-    F = F / np.sqrt(np.einsum("ik,ik->k", F, F))
-    Fs = Fs / np.sqrt(np.einsum("ik,ik->k", Fs, Fs))
-    K = F.shape[1]
-    a = _oriented_plane(F)
-    a_s = _oriented_plane(Fs)
+    ai_arr = plane_at_infinity(ops_q) if a_inf is None else np.asarray(a_inf, float)
+    ai = ai_arr.tolist()
+    face = np.asarray(face)
+    K = face.shape[0]
+    # B[0] = F, B[1] = Fs: the face markers, current and target, unit columns.
+    B = np.stack((A, A_target))[:, :, face]
+    B /= np.sqrt((B * B).sum(axis=1))[:, None, :]
+    F, Fs = B[0], B[1]
+
+    # Face planes: least-squares planes, oriented like gcross of the first three markers.
+    Gf = B @ B.transpose(0, 2, 1)
+    tri = B[:, :, :3].transpose(0, 2, 1).tolist()
+    planes = []
+    for i in range(2):
+        p = _dsyev(Gf[i])[1][:, 0].tolist()
+        planes.append(p if _dot(_gcross_l(*tri[i]), p) >= 0.0 else [-x for x in p])
+    a, a_s = planes
 
     if centre is None:
-        w = ai @ F
-        ws = ai @ Fs
         # Centroid in the chart of a_∞, keeping the markers' sign of ρ.
-        A_c = F @ (1.0 / w)
-        A_cs = Fs @ (1.0 / ws)
-        A_c *= math.copysign(1.0 / math.sqrt(float(A_c @ A_c)), float(w[0]))
-        A_cs *= math.copysign(1.0 / math.sqrt(float(A_cs @ A_cs)), float(ws[0]))
+        W = ai_arr @ B  # (2, K)
+        C = (B @ (1.0 / W)[:, :, None]).tolist()
+        w0 = W[:, 0].tolist()
+        A_c = _scaled([v[0] for v in C[0]], math.copysign(1.0, w0[0]))
+        A_cs = _scaled([v[0] for v in C[1]], math.copysign(1.0, w0[1]))
+        A_c = _scaled(A_c, 1.0 / math.sqrt(_dot(A_c, A_c)))
+        A_cs = _scaled(A_cs, 1.0 / math.sqrt(_dot(A_cs, A_cs)))
     else:
-        A_c = A[:, centre] / math.sqrt(float(A[:, centre] @ A[:, centre]))
-        A_cs = A_target[:, centre] / math.sqrt(float(A_target[:, centre] @ A_target[:, centre]))
+        A_c = _unit_l(A[:, centre].tolist())
+        A_cs = _unit_l(A_target[:, centre].tolist())
 
     # a_t = H_t(-τ)^-T a* [18]: the plane of the pencil (a*, a_∞) through A_c, i.e. the target
     # plane translated back onto the centre. Equal to [18] for operators of one frame, and it
     # lets the three kernels be solved together.
-    a_t = a_s - (float(a_s @ A_c) / float(ai @ A_c)) * ai
-    a_t = a_t / math.sqrt(float(a_t @ a_t))
-    cos_planes = float(a @ a_t)
+    k_t = _dot(a_s, A_c) / _dot(ai, A_c)
+    a_t = _unit_l([a_s[i] - k_t * ai[i] for i in range(4)])
+    cos_planes = _dot(a, a_t)
     exact_parallel = 1.0 - abs(cos_planes) < _PARALLEL_PLANES
     if not exact_parallel:
         # Second point of the hinge axis a ∩ a_t: A_c plus the axis' point at infinity
         # a ∩ a_t ∩ a_∞, at unit distance in the chart of a_∞ (a finite, well separated point;
         # the meet a ∩ a_t ∩ A_c^⊥ drifts towards infinity as the planes align).
-        D = gcross(a, a_t, ai)
-        w_c = float(ai @ A_c)
-        X2 = A_c / w_c + D / math.sqrt(float(D @ D))
-        X2 = X2 / math.sqrt(float(X2 @ X2)) * math.copysign(1.0, w_c)
+        D = _unit_l(_gcross_l(a, a_t, ai))
+        w_c = _dot(ai, A_c)
+        X2 = _unit_l([A_c[i] / w_c + D[i] for i in range(4)])
+        if w_c < 0.0:
+            X2 = [-x for x in X2]
     else:
         # Same plane (a zero hinge, or backside-up: half a turn about the line from A_c to the
         # farthest face marker).
-        X2 = F[:, int(np.argmax(((F - A_c[:, None]) ** 2).sum(axis=0)))]
-    cc = float(A_c @ A_cs)
+        Ac = np.array(A_c)
+        X2 = F[:, int(np.argmax(((F - Ac[:, None]) ** 2).sum(axis=0)))].tolist()
+    cc = _dot(A_c, A_cs)
     # The centre already on target (in pixels): decided first, so that no ill-defined axis
     # reaches [18].
-    x = (np.concatenate((P1, P2)) @ np.array([A_c, A_cs]).T).reshape(2, 3, 2)
-    uv = x[:, :2] / x[:, 2:]
-    e = uv[:, :, 0] - uv[:, :, 1]
-    trans_zero = float((e * e).sum(axis=1).max()) <= pixel_tol * pixel_tol
-    if trans_zero:
-        p12 = np.array([A_c, A_c])
-    else:
-        B = np.array([A_c, A_cs])
-        p12 = _dsyev(B.T @ B)[1][:, :2].T  # kernel of [A_c; A_c*]: planes through the axis
+    Pl = P1.tolist() + P2.tolist()
+    trans_zero = _pixel_gap2(Pl, A_c, A_cs) <= pixel_tol * pixel_tol
+    p1, p2 = (A_c, A_c) if trans_zero else _axis_planes_l(A_c, A_cs)
 
-    # Stacked Jacobians (transposed, n x 8): translation [14], hinge [15], planar [16].
-    PL = np.array([a, p12[0], p12[1]]) @ ops_q  # (n, 3, 4): Ĥ_j^T of the planes
-    PA = ops_q @ np.array([A_c, X2]).T  # (n, 4, 2): Ĥ_j of the points
-    JT = np.empty((3, n, 8))
-    JT[0] = PL[:, 1:].reshape(n, 8)
-    JT[1, :, :4] = PA[:, :, 0]
-    JT[1, :, 4:] = PA[:, :, 1]
-    JT[2, :, :4] = PL[:, 0]
-    JT[2, :, 4:] = PA[:, :, 0]
+    # Stacked Jacobians [14]-[16] on the column-equilibrated operators Ĥ_j|Q / ||Ĥ_j|Q||_F: plane
+    # rows Ĥ^T z and point rows Ĥ z of the primitives z in one product, then the 6 x 6 Gram
+    # matrix of each mechanism as the sum of its two primitives' Grams.
     d = 1.0 / np.sqrt(np.einsum("jkl,jkl->j", ops_q, ops_q))
-    JT *= d[:, None]
-    G = JT @ JT.transpose(0, 2, 1)
-    eig = [_dsyev(G[i]) for i in range(3)]
-    lam = np.array([e[0] for e in eig])
-    V = np.array([e[1] for e in eig])
-    translation, hinge, planar = _mechanisms(
-        ops_q, ops_q.reshape(n, 16), d, lam, V, rtol, singular_rtol
+    opsd = ops_q * d[:, None, None]
+    Y = (
+        np.concatenate((opsd.transpose(0, 2, 1), opsd), axis=1) @ np.array([a, p1, p2, A_c, X2]).T
+    )  # (n, 8, 5)
+    Q = Y.reshape(n, 2, 4, 5)[:, _ROW_OF, :, _COL_OF]  # (5, n, 4): Jacobian rows per primitive
+    Gc = Q @ Q.transpose(0, 2, 1)
+    eig = [_dsyev(Gc[i] + Gc[j]) for i, j in zip(_FIRST, _SECOND)]
+    V0 = np.array([e[1][:, 0] for e in eig])  # (3, n): kernel vectors of J D
+    Hf = (V0 @ opsd.reshape(n, 16)).tolist()  # Σ_j (D v)_j Ĥ_j|Q per mechanism
+    vl = (V0 * d).tolist()
+
+    # Status and scale of each mechanism (see mechanisms.mechanism_from_gram).
+    rows, status, svl = [], [], []
+    for i in range(3):
+        sv = [math.sqrt(x) if x > 0.0 else 0.0 for x in reversed(eig[i][0].tolist())]
+        H = Hf[i]
+        fixing = math.sqrt(sum(x * x for x in H))
+        st = mech.classify(sv, fixing, rtol, singular_rtol)
+        k = 0.0
+        if st == OK:
+            if i == 0:
+                k = 1.0 / math.sqrt(sum(x * x for x in vl[i]))
+            else:
+                s2 = -0.5 * sum(H[4 * r + c] * H[4 * c + r] for r in range(4) for c in range(4))
+                if s2 > 0.0:
+                    k = 1.0 / math.sqrt(s2)
+                else:  # the kernel is no rotation (cannot happen for a consistent model)
+                    st = NOT_REACHABLE
+            if max(vl[i], key=abs) < 0.0:
+                k = -k
+        status.append(st)
+        svl.append(sv)
+        rows.append(k)
+
+    # [17]: τ on the transversal plane A_c - (A_c . A_c*) A_c* through A_c*; orient Ĥ_t to τ >= 0.
+    tau = 0.0
+    run = (
+        _worst_status(status, trans_zero, exact_parallel and cos_planes > 0.0) == OK
+        and not trans_zero
     )
+    if run:
+        a_cs = [A_c[i] - cc * A_cs[i] for i in range(4)]
+        tau = -_dot(a_cs, A_c) / (rows[0] * _dot(a_cs, _mat_vec(Hf[0], A_c)))
+        if tau < 0.0:
+            rows[0], tau = -rows[0], -tau
+    R = np.array(
+        [[k * x for x in vl[i]] + [k * x for x in Hf[i]] + svl[i] for i, k in enumerate(rows)]
+    )  # (3, n + 16 + n): q_hat, H_hat, singular values of each mechanism
+    mechs = [
+        Mechanism(
+            _KINDS[i],
+            R[i, :n],
+            R[i, n : n + 16].reshape(4, 4),
+            status[i],
+            R[i, n + 16 :],
+            R[i, :n][:, None] if status[i] == OK else eig[i][1][:, :1] * d[:, None],
+        )
+        for i in range(3)
+    ]
+    translation, hinge, planar = mechs
     if trans_zero:
         translation = mech.degenerate_mechanism(TRANSLATION, n)
     hinge_zero = exact_parallel and cos_planes > 0.0
     if hinge_zero:
         hinge = mech.degenerate_mechanism(REVOLUTION, n)
+    vecs = np.array([A_c, A_cs, a, a_s, a_t])
     worst = _worst(translation, hinge, planar)
     if worst != OK:
         return Partition(
-            0.0,
-            0.0,
-            0.0,
-            translation,
-            hinge,
-            planar,
-            worst,
-            (False, False, False),
-            A_c,
-            A_cs,
-            a,
-            a_s,
-            a_t,
+            0.0, 0.0, 0.0, translation, hinge, planar, worst, (False, False, False), *vecs
         )
 
-    # [17]: τ on the transversal plane A_c - (A_c . A_c*) A_c* through A_c*; orient Ĥ_t to τ >= 0.
-    if trans_zero:
-        tau = 0.0
-        Ft = Fs
-    else:
-        a_cs = A_c - cc * A_cs
-        Ht = translation.H_hat
-        tau = -float(a_cs @ A_c) / float(a_cs @ (translation.q_hat @ PA[:, :, 0]))
-        if tau < 0.0:
-            translation = Mechanism(
-                TRANSLATION,
-                -translation.q_hat,
-                -Ht,
-                OK,
-                translation.singular_values,
-                -translation.basis,
-            )
-            tau = -tau
-        Ft = Fs - tau * (translation.H_hat @ Fs)  # [18]
-
-    # [19]-[21]; A_d: the face markers projected (in R^4) onto the least-squares plane a, the one
-    # with the widest circle conditions [20] best.
-    if hinge_zero:
-        theta_r, Fr, Hrm = 0.0, Ft, _I4
-    else:
-        Hr = hinge.H_hat
-        Hr2 = Hr @ Hr
+    # The operators' powers and [I, Ĥ, Ĥ²] as a basis for the exponentials [8] needed below.
+    Hs = R[:, n : n + 16].reshape(3, 4, 4)
+    Hs2 = Hs @ Hs
+    basis = np.concatenate((_I4.reshape(1, 16), R[:, n : n + 16], Hs2.reshape(3, 16)))
+    theta_r = 0.0
+    if not hinge_zero:
+        # [19]-[21]; A_d: the face markers projected (in R^4) onto the least-squares plane a, the
+        # one with the widest circle conditions [20] best.
+        Hr = [rows[1] * x for x in Hf[1]]
         if exact_parallel:
             theta_r = math.pi
         else:
-            Ad = F - np.outer(a, a @ F)
-            tH = a_t @ Hr
-            tH2 = a_t @ Hr2
-            ps = (tH @ Ad).tolist()
-            pc = (tH2 @ Ad).tolist()
+            tH = _vec_mat(a_t, Hr)
+            tH2 = _vec_mat(tH, Hr)
+            aH = _vec_mat(a, Hr)
+            P = (np.array([tH, tH2, a_t, a]) @ F).tolist()
+            # (x - a (a . x)) for x = the face markers: A_d.
+            c1, c2, c3 = _dot(tH, a), _dot(tH2, a), cos_planes
+            ps = [P[0][j] - c1 * P[3][j] for j in range(K)]
+            pc = [P[1][j] - c2 * P[3][j] for j in range(K)]
             k = max(range(K), key=lambda i: ps[i] * ps[i] + pc[i] * pc[i])
             theta_r = _hinge_root(
-                float(a_t @ Ad[:, k]) + pc[k],
+                P[2][k] - c3 * P[3][k] + pc[k],
                 ps[k],
                 -pc[k],
                 cos_planes,
-                float((a @ Hr) @ a_t),
-                float((a @ Hr2) @ a_t),
+                _dot(aH, a_t),
+                _dot(_vec_mat(aH, Hr), a_t),
             )
-        Hrm = _rot(Hr, Hr2, theta_r)
-        Fr = _rot(Hr, Hr2, -theta_r) @ Ft  # [22]
-
-    Hp = planar.H_hat
-    Hp2 = Hp @ Hp
-    theta_p = planar_angle(Hp, F, Fr)
+    # Targets translated and hinged back [18], [22]: H_r(-θr) (I - τ Ĥt) Fs.
+    sr, cr1 = math.sin(theta_r), 1.0 - math.cos(theta_r)
+    M = (
+        np.array([[1.0, -tau, 0.0, 0.0, 0.0, 0.0, 0.0], [1.0, 0.0, -sr, 0.0, 0.0, cr1, 0.0]])
+        @ basis
+    ).reshape(2, 4, 4)
+    Fr = M[1] @ (M[0] @ Fs)
+    theta_p = _planar_angle(Hs[2], Hs2[2], F, Fr)
 
     # Degenerate parts, judged by the pixel motion they cause in either camera.
-    m = 1 + 2 * K
-    XY = np.empty((4, 2 * m))
-    XY[:, 0] = A_c
-    XY[:, 1 : K + 1] = F
-    XY[:, K + 1 : m] = F
-    XY[:, m] = A_c if trans_zero else A_cs
-    XY[:, m + 1 : m + K + 1] = Hrm @ F
-    XY[:, m + K + 1 :] = _rot(Hp, Hp2, theta_p) @ F
-    x = (np.concatenate((P1, P2)) @ XY).reshape(2, 3, 2 * m)
-    uv = x[:, :2] / x[:, 2:]
-    e = uv[:, :, :m] - uv[:, :, m:]
-    px = ((e * e).sum(axis=1).max(axis=0)).tolist()
+    sp, cp1 = math.sin(theta_p), 1.0 - math.cos(theta_p)
+    Rots = (
+        np.array([[1.0, 0.0, sr, 0.0, 0.0, cr1, 0.0], [1.0, 0.0, 0.0, sp, 0.0, 0.0, cp1]]) @ basis
+    ).reshape(2, 4, 4)
+    XY = np.concatenate((F[None], Rots @ F))  # (3, 4, K): markers, hinged, planar-revolved
+    x = (np.concatenate((P1, P2)) @ XY).reshape(3, 2, 3, K)
+    uv = x[:, :, :2] / x[:, :, 2:]
+    e = uv[1:] - uv[0]
+    px = (e * e).sum(axis=2).max(axis=(1, 2)).tolist()
     tol2 = pixel_tol * pixel_tol
-    trans_deg = trans_zero
-    hinge_deg = hinge_zero or max(px[1 : K + 1]) <= tol2
-    planar_deg = max(px[K + 1 :]) <= tol2
+    hinge_deg = hinge_zero or px[0] <= tol2
+    planar_deg = px[1] <= tol2
     if hinge_deg and not hinge_zero:
         theta_r = 0.0
         hinge = mech.degenerate_mechanism(REVOLUTION, n)
@@ -534,10 +550,16 @@ def partition(
         hinge,
         planar,
         OK,
-        (trans_deg, hinge_deg, planar_deg),
-        A_c,
-        A_cs,
-        a,
-        a_s,
-        a_t,
+        (trans_zero, hinge_deg, planar_deg),
+        *vecs,
     )
+
+
+def _worst_status(status, trans_zero: bool, hinge_zero: bool) -> str:
+    """_worst of the three statuses with zero components counted as ok."""
+    st = set(status[i] for i, zero in enumerate((trans_zero, hinge_zero, False)) if not zero)
+    if NOT_REACHABLE in st:
+        return NOT_REACHABLE
+    if SINGULAR in st:
+        return SINGULAR
+    return OK

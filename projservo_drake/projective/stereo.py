@@ -170,28 +170,14 @@ def _dlt_rows(P, m) -> np.ndarray:
     return m.T[:, :, None] * P[2][None, None, :] - P[None, :2, :]
 
 
-def triangulate(P1, P2, m1, m2, *, iterations: int = 2) -> np.ndarray:
-    """Oriented points M (4, N), unit norm, zeta1 = (P1 M)_3 > 0.
+def _triangulate_svd(P1, P2, m1, m2, iterations: int) -> np.ndarray:
+    """Reference triangulation of finite pixels (2, K): batched SVD of the (K, 4, 4) systems.
 
-    P1, P2: (3, 4) cameras; m1, m2: (2, N) pixels. Linear DLT (smallest singular
-    vector of the 4x4 system per point), with each camera's rows first normalized
-    and then reweighted ``iterations`` times by 1/|zeta| so that the algebraic
-    residuals become pixel residuals (iterative linear triangulation); this makes
-    the result independent of how the pixels are batched. Columns with non-finite
-    pixels come back NaN.
+    Used when the inverse-iteration solver of :func:`triangulate` cannot be (a numerically
+    singular system, an overflow): slower, same result.
     """
-    P1 = np.asarray(P1, float)
-    P2 = np.asarray(P2, float)
-    m1 = np.asarray(m1, float)
-    m2 = np.asarray(m2, float)
-    if m1.ndim != 2 or m1.shape[0] != 2 or m1.shape != m2.shape:
-        raise ProjectiveError(f"pixels must be two (2, N) arrays, got {m1.shape} and {m2.shape}")
-    M = np.full((4, m1.shape[1]), np.nan)
-    ok = np.isfinite(m1).all(axis=0) & np.isfinite(m2).all(axis=0)
-    if not ok.any():
-        return M
-    R1 = _dlt_rows(P1, m1[:, ok])
-    R2 = _dlt_rows(P2, m2[:, ok])
+    R1 = _dlt_rows(P1, m1)
+    R2 = _dlt_rows(P2, m2)
     w1 = 1.0 / np.linalg.norm(R1, axis=(1, 2))
     w2 = 1.0 / np.linalg.norm(R2, axis=(1, 2))
     for it in range(iterations + 1):
@@ -201,8 +187,115 @@ def triangulate(P1, P2, m1, m2, *, iterations: int = 2) -> np.ndarray:
             w1 = 1.0 / np.maximum(np.abs(X @ P1[2]), 1e-12)
             w2 = 1.0 / np.maximum(np.abs(X @ P2[2]), 1e-12)
     X *= np.where(X @ P1[2] < 0.0, -1.0, 1.0)[:, None]
-    M[:, ok] = X.T
+    return X.T
+
+
+class _DLTConstants:
+    """Rows of a camera pair that every DLT system uses: fixed per rig, so computed once."""
+
+    __slots__ = ("C3", "C12", "C3T", "S")
+
+    def __init__(self, P1: np.ndarray, P2: np.ndarray):
+        Pc = np.concatenate((P1, P2))
+        self.C3 = Pc[[2, 2, 5, 5]]  # (4, 4): the third row of each DLT row's camera
+        self.C12 = Pc[[0, 1, 3, 4]]  # (4, 4): p1, p2 of camera 1, then of camera 2
+        self.C3T = np.ascontiguousarray(self.C3.T)
+        # Squared row norms (K, 4) @ S = the squared norm of each row's camera block.
+        self.S = np.kron(np.eye(2), np.ones((2, 2)))
+
+
+# Inverse iteration (below) raises G^-1 to the power 2**_SQUARINGS and is accepted when
+# λ4/λ3 <= _MAX_EIGEN_RATIO on the first system: 0.55**64 ~ 2e-17 of the start's error is
+# left. On the synthetic rig at 0.5 px some markers have λ4/λ3 ~ 0.45 (depth is weakly
+# observed); beyond the bound (several px of noise) the SVD does it.
+_SQUARINGS = 6
+_MAX_EIGEN_RATIO = 0.55
+
+
+def _triangulate_inverse(c: _DLTConstants, x: np.ndarray, iterations: int) -> np.ndarray | None:
+    """The DLT of :func:`triangulate` on finite pixels x = [m1; m2] (4, K): X (K, 4), or None.
+
+    The system of a point is square: A = [R1; R2] (4, 4), rows scaled by w = (w1, w1, w2, w2),
+    and its smallest right singular vector is the dominant eigenvector of
+    ``G^-1 = (A^T W² A)^-1 = A^-1 W^-2 A^-T``. So A is inverted once (batched LU) for all the
+    reweightings, and each solve is inverse iteration with ``G^-1`` raised to the 64th power
+    by squaring, applied to the previous solution (the first time: to the column of ``G^-1``
+    with the largest diagonal). Each power divides the error by ``λ3/λ4``, a ratio bounded by
+    ``(tr G^-1 - μ) / μ`` with μ the Rayleigh quotient of any vector. None when that bound is
+    above _MAX_EIGEN_RATIO after the first solve, A is singular to working precision or
+    anything overflows: the caller falls back to the SVD.
+    """
+    K = x.shape[1]
+    A = x.T[:, :, None] * c.C3 - c.C12  # (K, 4, 4): u p3 - p1, v p3 - p2 per camera
+    d = (np.einsum("kij,kij->ki", A, A) @ c.S)[:, None, :]  # (K, 1, 4): w^-2 = |R_c|²
+    try:
+        Ai = np.linalg.inv(A)
+    except np.linalg.LinAlgError:
+        return None
+    AiT = Ai.transpose(0, 2, 1)
+    cn = np.einsum("kij,kij->kj", Ai, Ai)[:, :, None]  # (K, 4, 1): tr G^-1 = d @ cn
+    X = None
+    for it in range(iterations + 1):
+        d /= d @ cn  # tr G^-1 = 1: eigenvalues in (0, 1], no overflow in the powers
+        Gi = (Ai * d) @ AiT  # (K, 4, 4): A^-1 W^-2 A^-T
+        if X is None:
+            X = Gi[np.arange(K), Gi.reshape(K, 16)[:, ::5].argmax(axis=1)][:, None, :]
+        G = Gi
+        for _ in range(_SQUARINGS):
+            G = G @ G
+        X = X @ G
+        X /= np.sqrt(X @ X.transpose(0, 2, 1))
+        if it == 0:
+            # (1 - μ) / μ >= λ4/λ3 for the unit X, whatever its accuracy.
+            mu = (X @ Gi) @ X.transpose(0, 2, 1)
+            if not (1.0 - mu <= _MAX_EIGEN_RATIO * mu).all():  # also on NaN
+                return None
+        zeta = X @ c.C3T  # (K, 1, 4): (zeta1, zeta1, zeta2, zeta2) of the unit X
+        if it < iterations:
+            d = np.maximum(zeta * zeta, 1e-24)  # w^-2 with w = 1 / max(|zeta|, 1e-12)
+    X = X[:, 0, :]
+    X *= np.where(zeta[:, 0, :1] < 0.0, -1.0, 1.0)  # oriented: zeta1 > 0
+    return X if np.isfinite(X).all() else None
+
+
+def _triangulate(c: _DLTConstants, P1, P2, m1, m2, iterations: int) -> np.ndarray:
+    m1 = np.asarray(m1, float)
+    m2 = np.asarray(m2, float)
+    if m1.ndim != 2 or m1.shape[0] != 2 or m1.shape != m2.shape:
+        raise ProjectiveError(f"pixels must be two (2, N) arrays, got {m1.shape} and {m2.shape}")
+    x = np.concatenate((m1, m2))
+    ok = np.isfinite(x).all(axis=0)
+    if ok.all():
+        if ok.size == 0:
+            return np.empty((4, 0))
+        X = _triangulate_inverse(c, x, iterations)
+        return X.T if X is not None else _triangulate_svd(P1, P2, m1, m2, iterations)
+    M = np.full((4, m1.shape[1]), np.nan)
+    if ok.any():
+        X = _triangulate_inverse(c, x[:, ok], iterations)
+        M[:, ok] = (
+            X.T if X is not None else _triangulate_svd(P1, P2, m1[:, ok], m2[:, ok], iterations)
+        )
     return M
+
+
+def triangulate(P1, P2, m1, m2, *, iterations: int = 2) -> np.ndarray:
+    """Oriented points M (4, N), unit norm, zeta1 = (P1 M)_3 > 0.
+
+    P1, P2: (3, 4) cameras; m1, m2: (2, N) pixels. Linear DLT (smallest singular
+    vector of the 4x4 system per point), with each camera's rows first normalized
+    and then reweighted ``iterations`` times by 1/|zeta| so that the algebraic
+    residuals become pixel residuals (iterative linear triangulation); each point is
+    solved on its own, so the result does not depend on how the pixels are batched.
+    Columns with non-finite pixels come back NaN.
+
+    The singular vectors come from one batched inversion of the 4x4 systems and inverse
+    iteration (equal to a batched SVD to rounding), with the SVD as fallback for numerically
+    singular or very noisy systems.
+    """
+    P1 = np.asarray(P1, float)
+    P2 = np.asarray(P2, float)
+    return _triangulate(_DLTConstants(P1, P2), P1, P2, m1, m2, iterations)
 
 
 def project(P, M) -> np.ndarray:
@@ -242,7 +335,13 @@ class ProjectiveStereo:
 
     def triangulate(self, m1, m2) -> np.ndarray:
         """Oriented points (4, N) from pixels m1, m2 (2, N); see :func:`triangulate`."""
-        return triangulate(self.P1, self.P2, m1, m2)
+        # The DLT rows of the cameras, cached for the control loop (kept with the arrays they
+        # come from: assigning new cameras invalidates them).
+        cache = self.__dict__.get("_dlt")
+        if cache is None or cache[0] is not self.P1 or cache[1] is not self.P2:
+            cache = (self.P1, self.P2, _DLTConstants(self.P1, self.P2))
+            self.__dict__["_dlt"] = cache
+        return _triangulate(cache[2], self.P1, self.P2, m1, m2, 2)
 
     def project(self, M) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (m1, m2), each (2, N), of points M (4, N)."""

@@ -35,11 +35,10 @@ def translation_threshold(a: np.ndarray, Ht: np.ndarray, O: np.ndarray) -> float
 
     ``(H_t(τ)^-T a) @ O = a @ O - τ a @ Ĥt O`` for a nilpotent Ĥt (4, 4).
     """
-    den = float(a @ (Ht @ O))
-    num = float(a @ O)
-    if den == 0.0 or not math.isfinite(num / den):
-        return math.inf
-    return num / den
+    O = np.asarray(O, float).tolist()
+    return _translation_threshold(
+        np.asarray(a, float).tolist(), _mat_vec(np.asarray(Ht, float).ravel().tolist(), O), O
+    )
 
 
 def hinge_thresholds(a: np.ndarray, Hr: np.ndarray, O: np.ndarray) -> tuple[float, float]:
@@ -49,21 +48,59 @@ def hinge_thresholds(a: np.ndarray, Hr: np.ndarray, O: np.ndarray) -> tuple[floa
     ``ps = -a @ Ĥ O``, ``pc = -a @ Ĥ² O`` (Hr (4, 4) unit). θ0^- in (-2π, 0], θ0^+ in [0, 2π);
     (-inf, inf) when the sign never flips (O farther from the axis' circle than reachable).
     """
-    HO = Hr @ O
-    H2O = Hr @ HO
-    p0 = float(a @ O + a @ H2O)
-    ps = -float(a @ HO)
-    pc = -float(a @ H2O)
+    return _hinge_thresholds(
+        np.asarray(a, float).tolist(),
+        np.asarray(Hr, float).ravel().tolist(),
+        np.asarray(O, float).tolist(),
+    )
+
+
+# The same on lists of Python floats: 4-vectors and row-major flattened 4 x 4 operators (numpy's
+# per-call overhead would dominate on these sizes).
+
+
+def _dot(x, y) -> float:
+    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2] + x[3] * y[3]
+
+
+def _mat_vec(H, x) -> list:
+    x0, x1, x2, x3 = x
+    return [H[i] * x0 + H[i + 1] * x1 + H[i + 2] * x2 + H[i + 3] * x3 for i in (0, 4, 8, 12)]
+
+
+def _vec_mat(x, H) -> list:
+    x0, x1, x2, x3 = x
+    return [x0 * H[j] + x1 * H[4 + j] + x2 * H[8 + j] + x3 * H[12 + j] for j in range(4)]
+
+
+def _sign(x: float) -> float:
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else x)  # np.sign: 0 and nan kept
+
+
+def _translation_threshold(a, HtO, O) -> float:
+    den = _dot(a, HtO)
+    num = _dot(a, O)
+    if den == 0.0:
+        return math.inf
+    t = num / den
+    return t if math.isfinite(t) else math.inf
+
+
+def _hinge_thresholds(a, Hr, O) -> tuple[float, float]:
+    HO = _mat_vec(Hr, O)
+    H2O = _mat_vec(Hr, HO)
+    aH2O = _dot(a, H2O)
+    p0 = _dot(a, O) + aH2O
+    ps = -_dot(a, HO)
+    pc = -aH2O
     R = math.hypot(ps, pc)
     if R == 0.0 or abs(p0) >= R:
         return -math.inf, math.inf
     phi = math.atan2(ps, pc)
     dd = math.acos(-p0 / R)
     two_pi = 2.0 * math.pi
-    roots = [(phi + dd) % two_pi, (phi - dd) % two_pi]
-    plus = min(roots)
-    minus = max(roots) - two_pi
-    return minus, plus
+    r1, r2 = (phi + dd) % two_pi, (phi - dd) % two_pi
+    return max(r1, r2) - two_pi, min(r1, r2)
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,26 +136,30 @@ def visibility_thresholds(partition, optical_centres) -> VisibilityThresholds:
     partition: projservo_drake.projective.partition.Partition (status ok).
     optical_centres: sequence of (4,) optical centres (stereo.optical_centre of each camera).
     """
-    a = partition.face_plane
-    Ht = partition.translation.H_hat
-    Hr = partition.hinge.H_hat
+    a = partition.face_plane.tolist()
+    Ht = partition.translation.H_hat.ravel().tolist()
+    Hr = partition.hinge.H_hat.ravel().tolist()
     theta_r, tau = partition.theta_r, partition.tau
+    hinge_deg = partition.degenerate[1]
     # Face after the full hinge: H_r(θr)^-T a = H_r(-θr)^T a.
-    Hr2 = Hr @ Hr
-    a_h = a - math.sin(theta_r) * (a @ Hr) + (1.0 - math.cos(theta_r)) * (a @ Hr2)
+    aH = _vec_mat(a, Hr)
+    aH2 = _vec_mat(aH, Hr)
+    s, c1 = math.sin(theta_r), 1.0 - math.cos(theta_r)
+    a_h = [a[i] - s * aH[i] + c1 * aH2[i] for i in range(4)]
     signs, t0, t0h, th, tht = [], [], [], [], []
     for O in optical_centres:
-        O = np.asarray(O, float)
-        signs.append(visibility_sign(a, O))
-        t0.append(translation_threshold(a, Ht, O))
-        t0h.append(translation_threshold(a_h, Ht, O))
-        if partition.degenerate[1]:
+        O = np.asarray(O, float).tolist()
+        HtO = _mat_vec(Ht, O)
+        signs.append(_sign(_dot(a, O)))
+        t0.append(_translation_threshold(a, HtO, O))
+        t0h.append(_translation_threshold(a_h, HtO, O))
+        if hinge_deg:
             th.append((-math.inf, math.inf))
             tht.append((-math.inf, math.inf))
         else:
-            th.append(hinge_thresholds(a, Hr, O))
+            th.append(_hinge_thresholds(a, Hr, O))
             # After the translation: move the camera back by H_t(-τ) instead.
-            tht.append(hinge_thresholds(a, Hr, O - tau * (Ht @ O)))
+            tht.append(_hinge_thresholds(a, Hr, [O[i] - tau * HtO[i] for i in range(4)]))
     return VisibilityThresholds(
         tau0=_first_positive(t0),
         tau0_hinged=_first_positive(t0h),

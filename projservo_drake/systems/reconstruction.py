@@ -10,7 +10,6 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from projservo_drake.observations import (
     observation_size,
-    pack_points,
     points_size,
     unpack_observation,
 )
@@ -44,10 +43,24 @@ class ProjectiveReconstruction(LeafSystem):
 
 
 def reconstruct(stereo, obs) -> np.ndarray:
-    """Packed points of a stereo observation (see ProjectiveReconstruction)."""
+    """Packed points of a stereo observation (see ProjectiveReconstruction).
+
+    The same vector as ``pack_points(M, valid, t_capture)``, written in place.
+    """
     valid = obs.valid_both
-    M = np.full((4, obs.n_markers), np.nan)
-    if valid.any():
-        M[:, valid] = stereo.triangulate(obs.m1[:, valid], obs.m2[:, valid])
-    valid = valid & np.all(np.isfinite(M), axis=0)
-    return pack_points(M, valid, obs.t_capture)
+    N = obs.n_markers
+    if valid.all():
+        M = stereo.triangulate(obs.m1, obs.m2)
+    else:
+        M = np.full((4, N), np.nan)
+        if valid.any():
+            M[:, valid] = stereo.triangulate(obs.m1[:, valid], obs.m2[:, valid])
+    valid = valid & np.isfinite(M).all(axis=0)
+    out = np.empty(points_size(N))
+    Mt = out[: 4 * N].reshape(N, 4)  # marker-major
+    Mt[:] = M.T
+    if not valid.all():
+        Mt[~valid] = np.nan
+    out[4 * N : 5 * N] = valid
+    out[5 * N] = obs.t_capture
+    return out
