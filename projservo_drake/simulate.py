@@ -130,6 +130,7 @@ def _collect(loop, context, scenario, wall, failed, out) -> dict:
         q_lower=loop.world.q_lower,
         q_upper=loop.world.q_upper,
         failed=failed,
+        converged_at=loop.monitor.converged_at(loop.monitor.GetMyContextFromRoot(context)),
     )
     extra = {}
     if loop.guidance_log is not None:

@@ -6,7 +6,8 @@ pattern (no rotation in the plane maps it onto itself), two more stand off the
 face plane on posts, because a 4x4 homography cannot be estimated from coplanar
 points. Each marker is a small sphere of its own colour and an SDFormat frame
 `marker_K`; frame `face` has its origin at the centroid of the face markers'
-centres (in their plane) and its z axis along the outward normal. Run `python models/tool/make_tool.py` to regenerate.
+centres (in their plane) and its z axis along the outward normal.
+Run `python models/tool/make_tool.py` to regenerate.
 """
 
 from pathlib import Path

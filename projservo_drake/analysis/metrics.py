@@ -70,8 +70,16 @@ def compute_metrics(
     q_lower=None,
     q_upper=None,
     failed: bool = False,
+    converged_at: float | None = None,
 ) -> dict:
-    """Metrics of a run from the monitor's columns (see MonitorLayout)."""
+    """Metrics of a run from the monitor's columns (see MonitorLayout).
+
+    converged_at: the monitor's own convergence time (its state; None or < 0:
+    not converged). It decides when given: the monitor tests the plant state at
+    the frame time, the log the state just after the plant's step at that time,
+    so near the tolerance the log alone can miss a hold the monitor saw (and
+    ended the run on).
+    """
     m = empty_metrics(scenario_name, controller)
     m["wall_time_s"] = _num(wall_time_s)
     if len(t) == 0:
@@ -81,6 +89,8 @@ def compute_metrics(
     vis = columns["visibility_cosine"]
     ok = (marker_mm <= marker_tol_mm) & (image_px <= image_tol_px)
     t_conv = convergence_time(t, ok, hold_s)
+    if converged_at is not None:
+        t_conv = float(converged_at) if converged_at >= 0 else t_conv
     sim_time = float(t[-1])
     status_codes = columns["controller_status"][0].astype(int)
     step_us = columns["controller_step_us"][0]

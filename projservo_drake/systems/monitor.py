@@ -144,6 +144,10 @@ class GroundTruthMonitor(LeafSystem):
         y[L["controller_step_us"]] = status[1]
         output.SetFromVector(y)
 
+    def converged_at(self, context) -> float:
+        """Start of the held convergence (s), or -1 when not converged."""
+        return float(context.get_discrete_state(self._conv).get_value()[1])
+
     def _update(self, context, discrete_state):
         image_tol, marker_tol, hold = self._tol
         X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()

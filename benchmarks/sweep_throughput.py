@@ -1,0 +1,81 @@
+"""Sweep throughput: runs per minute on a local pool and on a Dask LocalCluster.
+
+Runs the same small sweep (``--n`` ``random`` tasks of ``diagrams/roll180.yaml``
+at 0.5 px noise, one law, the scenario's full duration with its stop on
+convergence: the default benchmark length) three times, each run in its own
+process: a local pool of 1 and of 2 workers, and a 2-worker Dask LocalCluster.
+The identified model and the tasks are prepared once before the clocks start,
+so the figures are the runs alone. Prints a table; with ``--json`` the last
+line is ``{"local_1": ..., "local_2": ..., "dask_local_2": ...}`` (runs per
+minute).
+
+    python benchmarks/sweep_throughput.py [--n 6] [--controller direct_two] [--json]
+"""
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def main() -> int:
+    os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=6, help="tasks per backend")
+    p.add_argument("--controller", default="direct_two")
+    p.add_argument("--scenario", default=str(ROOT / "diagrams" / "roll180.yaml"))
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    from projservo_drake.sweep.runner import SweepRequest, prepare, run_sweep
+
+    base = dict(
+        scenario=args.scenario,
+        family="random",
+        n=args.n,
+        controllers=[args.controller],
+        overrides=["sensor.noise_px=0.5", *args.set],
+        progress=False,
+    )
+    backends = {
+        "local_1": dict(workers=1),
+        "local_2": dict(workers=2),
+        "dask_local_2": dict(dask_local=2),
+    }
+    results = {}
+    with tempfile.TemporaryDirectory(prefix="sweep_throughput_") as tmp:
+        # Warm the model cache (the sweeps identify in the parent otherwise).
+        prepare(SweepRequest(**base, out=str(Path(tmp) / "prep")))
+        for name, backend in backends.items():
+            out = Path(tmp) / name
+            t0 = time.perf_counter()
+            stats = run_sweep(SweepRequest(**base, **backend, out=str(out)))
+            wall = time.perf_counter() - t0
+            s = stats[args.controller]
+            results[name] = {
+                "runs": s["n"],
+                "wall_s": wall,
+                "runs_per_min": 60.0 * s["n"] / wall,
+                "converged": s["converged"],
+                "errors": s["error"],
+            }
+    print(f"{'backend':<14} {'runs':>5} {'wall (s)':>9} {'runs/min':>9} {'converged':>10}")
+    for name, r in results.items():
+        print(
+            f"{name:<14} {r['runs']:>5} {r['wall_s']:>9.1f} {r['runs_per_min']:>9.2f} "
+            f"{r['converged']:>10}"
+        )
+    best = max(results.values(), key=lambda r: r["runs_per_min"])
+    print(f"200 runs at the best rate: {200 / best['runs_per_min']:.1f} min")
+    if args.json:
+        print(json.dumps({k: round(r["runs_per_min"], 3) for k, r in results.items()}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

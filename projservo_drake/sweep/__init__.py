@@ -1,0 +1,1 @@
+"""Headless regression sweeps: tasks, runs on a pool or a Dask cluster, summaries."""

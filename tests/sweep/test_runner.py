@@ -1,0 +1,168 @@
+"""Sweeps end to end: a small direct_two sweep, resume, failed rows, Dask, bad requests.
+
+Each run is a subprocess (projservo_drake.batch); the model is identified once
+per module in a temporary cache.
+"""
+
+import csv
+
+import pytest
+
+from projservo_drake.batch import Job, run_job
+from projservo_drake.cli import main
+from projservo_drake.sweep.runner import COLUMNS, SweepRequest, read_rows, run_sweep
+
+SCENARIO = "diagrams/roll180.yaml"
+NOISE = ["sensor.noise_px=0.5"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def cache(tmp_path_factory):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("PROJSERVO_CACHE", str(tmp_path_factory.mktemp("cache")))
+        mp.setenv("DRAKE_ALLOW_NETWORK", "meshcat")
+        yield
+
+
+@pytest.fixture(scope="module")
+def small_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    req = SweepRequest(
+        scenario=SCENARIO,
+        family="random",
+        n=10,
+        controllers=["direct_two"],
+        out=str(out),
+        workers=2,
+        overrides=[*NOISE, "duration_s=16"],
+        progress=False,
+    )
+    return req, run_sweep(req), out
+
+
+def test_direct_two_succeeds_on_random_tasks_without_occlusion(small_sweep):
+    req, stats, out = small_sweep
+    rows = read_rows(out / "runs.csv")
+    assert len(rows) == 10
+    assert {r["law"] for r in rows} == {"direct_two"}
+    assert all(r["status"] != "error" for r in rows), [r["error"] for r in rows]
+    converged = sum(r["status"] == "converged" for r in rows)
+    assert converged >= 9, [(r["task_id"], r["status"]) for r in rows]
+    assert all(int(r["occluded_frames"]) == 0 for r in rows)
+    assert all(int(r["nan_commands"]) == 0 for r in rows)
+    # One model, identified by the sweep, served every run from the cache.
+    assert {r["projective_model_source"] for r in rows} == {"cache"}
+    assert stats["direct_two"]["n"] == 10 and stats["direct_two"]["converged"] == converged
+    lo, hi = stats["direct_two"]["wilson_low"], stats["direct_two"]["wilson_high"]
+    assert lo < converged / 10 <= hi
+    with open(out / "runs.csv", newline="") as f:
+        assert tuple(next(csv.reader(f))) == COLUMNS
+    summary = (out / "summary.md").read_text()
+    assert "| direct_two | 10 |" in summary
+    for png in ("success_rate", "success_vs_angle", "final_error", "occlusion"):
+        assert (out / f"{png}.png").stat().st_size > 1000
+
+
+def test_resume_skips_finished_runs_and_extends(small_sweep):
+    req, _, out = small_sweep
+    with pytest.raises(Exception, match="exists"):
+        run_sweep(req)  # no silent overwrite
+    before = read_rows(out / "runs.csv")
+    run_sweep(SweepRequest(**{**req.__dict__, "resume": True}))
+    assert read_rows(out / "runs.csv") == before
+    stats = run_sweep(SweepRequest(**{**req.__dict__, "resume": True, "n": 11}))
+    after = read_rows(out / "runs.csv")
+    assert after[:10] == before and len(after) == 11
+    assert after[10]["task_id"] == "random-s0-0010"
+    assert stats["direct_two"]["n"] == 11
+
+
+def test_a_run_that_fails_is_a_row_and_the_sweep_goes_on(tmp_path):
+    req = SweepRequest(
+        scenario=SCENARIO,
+        family="canonical",
+        n=2,
+        controllers=["direct_two", "pbvs"],
+        out=str(tmp_path),
+        workers=2,
+        overrides=NOISE,
+        timeout_s=0.5,  # every run is killed: a failed row each
+        progress=False,
+    )
+    stats = run_sweep(req)
+    rows = read_rows(tmp_path / "runs.csv")
+    assert len(rows) == 4 and all(r["status"] == "error" for r in rows)
+    assert all("timeout" in r["error"] for r in rows)
+    assert stats["direct_two"]["error"] == 2 and stats["pbvs"]["error"] == 2
+    assert "Failed runs" in (tmp_path / "summary.md").read_text()
+
+
+def test_dask_local_cluster_in_process(tmp_path):
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(
+        n_workers=2, processes=False, threads_per_worker=1, dashboard_address=None
+    ) as cluster:
+        req = SweepRequest(
+            scenario=SCENARIO,
+            family="roll",
+            n=2,
+            controllers=["direct_two"],
+            out=str(tmp_path),
+            dask=cluster.scheduler_address,
+            overrides=[*NOISE, "duration_s=2"],
+            progress=False,
+        )
+        run_sweep(req)
+    rows = read_rows(tmp_path / "runs.csv")
+    assert sorted(r["task_id"] for r in rows) == ["roll-s0-0000", "roll-s0-0001"]
+    assert all(r["returncode"] == "0" and r["status"] != "error" for r in rows)
+    assert all(float(r["sim_time_s"]) == pytest.approx(2.0, abs=0.05) for r in rows)
+
+
+def test_a_rig_bump_that_breaks_the_model_stops_the_run_without_a_crash(tmp_path):
+    row = run_job(
+        Job(
+            scenario=SCENARIO,
+            overrides=[
+                *NOISE,
+                "controller.name=direct_two",
+                "duration_s=6",
+                "faults.bump_translation_m=[0.0, 0.1, 0.0]",
+                "faults.bump_rotation_deg=[0.0, 0.0, 90.0]",
+            ],
+            out_dir=str(tmp_path / "bump"),
+        )
+    )
+    assert row["returncode"] == 0
+    assert row["status"] in ("stopped_unsafe", "not_converged"), row
+    assert row["nan_commands"] == 0
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--tasks", "spiral", "--n", "2", "--controllers", "direct_two"], "unknown family"),
+        (["--tasks", "random", "--n", "0", "--controllers", "direct_two"], "--n"),
+        (["--tasks", "random", "--n", "2", "--controllers", "direct_two,nope"], "unknown law"),
+        (
+            [
+                "--tasks",
+                "random",
+                "--n",
+                "2",
+                "--controllers",
+                "pbvs",
+                "--dask",
+                "tcp://127.0.0.1:1",
+            ],
+            "cannot reach the scheduler",
+        ),
+    ],
+)
+def test_malformed_sweep_requests_fail_at_once_with_one_line(args, message, tmp_path, capsys):
+    rc = main(["sweep", SCENARIO, *args, "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "out").exists()
