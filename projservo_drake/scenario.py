@@ -126,6 +126,9 @@ class TrajectoryConfig:
     visibility_coupling: bool = True
     # Marker used as the centre A_c; -1: the centroid of the face markers.
     centre_marker: int = -1
+    # Markers whose detections miss the model's prediction at the measured joints
+    # by more than this (px) are left out of the partition (outliers); 0: off.
+    prediction_gate_px: float = 25.0
 
 
 @dataclass
@@ -420,6 +423,7 @@ def validate(s: Scenario) -> None:
     orders = ("simultaneous", "translation-first", "rotation-first", "planar-first")
     _check(tr.order in orders, "trajectory.order", f"one of {', '.join(orders)}")
     _check(_finite(tr.t_star_s) and tr.t_star_s > 0, "trajectory.t_star_s", "must be > 0")
+    _check(tr.prediction_gate_px >= 0, "trajectory.prediction_gate_px", "must be >= 0")
     _check(
         -1 <= tr.centre_marker < s.models.face_markers,
         "trajectory.centre_marker",

@@ -163,3 +163,23 @@ def test_point_jacobians_match_drake_through_the_projective_frame(noiseless):
             dq[j] = h
             fd = (model.predict_points(q + dq) - model.predict_points(q - dq)) / (2 * h)
             np.testing.assert_allclose(J_M[:, :, j].T, fd, atol=1e-6 * np.abs(M).max())
+
+
+def test_reconstruction_rejects_an_outlier_detection(noiseless):
+    """A wrong point in one image is off its epipolar line: the marker is dropped."""
+    s, model = noiseless
+    plant, tool_body, tool = kinematic_plant(s)
+    ctx = plant.CreateDefaultContext()
+    cams = cameras_of(s)[:2]
+    plant.SetPositions(ctx, model.kinematics.q_home)
+    p_W = marker_positions(tool_pose(plant, ctx, tool_body), tool)
+    uv1, uv2 = [c.project(p_W)[0] for c in cams]
+    rng = np.random.default_rng(2)
+    uv1 = uv1 + rng.normal(0, 0.5, uv1.shape)
+    uv2 = uv2 + rng.normal(0, 0.5, uv2.shape)
+    uv2[:, 3] = [100.0, 400.0]  # marker 3 replaced by a stray point in camera 2
+    obs = unpack_observation(pack_observation(uv1, uv2, np.ones(8), np.ones(8), 0.0), 8)
+    _, valid, _ = unpack_points(reconstruct(model.stereo, obs), 8)
+    np.testing.assert_array_equal(valid, np.arange(8) != 3)
+    _, valid_all, _ = unpack_points(reconstruct(model.stereo, obs, np.inf), 8)
+    assert valid_all.all()

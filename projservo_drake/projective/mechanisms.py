@@ -31,13 +31,16 @@ to unit 4-norm (so that the row blocks are commensurate). With singular values
 - ``ok`` otherwise;
 - ``degenerate``: used by the partition for a zero component (its primitives coincide), never by
   the constructors here.
-Defaults ``DEFAULT_RTOL = 1e-2``, ``DEFAULT_SINGULAR_RTOL = 1e-3``. Operators that share one
-projective frame (ground truth, or a joint bundle adjustment) give ``s_n / s_1 ~ 1e-15`` whatever
-the point noise, because a line, or a plane and a point, always define an exact mechanism;
-operators estimated joint by joint with ~1 % error give ``s_n / s_1`` up to a few 1e-3. On the test
-arm, regular configurations keep ``s_{n-1} / s_1 > 2e-3``; the wrist within ~0.5 deg of q5 = 0 is
-flagged. Whenever the status is not ``ok``, ``q_hat`` and ``H_hat`` are zeros, so no consumer can
-use a wrong vector by accident; ``basis`` keeps the numerical kernel for diagnostics.
+Defaults ``DEFAULT_RTOL = 1e-2``, ``DEFAULT_SINGULAR_RTOL = 1e-4`` (1e-3 flagged small hinges,
+whose axis is the ill-conditioned meet of two nearly parallel planes, as singular under 0.5 px
+noise: s_{n-1} / s_1 ~ 3e-4 was seen there; the wrist singularity is caught by the fixing-motion
+test). Operators that share one projective frame (ground truth, or a joint bundle adjustment) give
+``s_n / s_1 ~ 1e-15`` whatever the point noise, because a line, or a plane and a point, always
+define an exact mechanism; operators estimated joint by joint with ~1 % error give ``s_n / s_1``
+up to a few 1e-3. On the test arm, regular configurations keep ``s_{n-1} / s_1 > 2e-3``; the wrist
+within ~0.5 deg of q5 = 0 was flagged with 1e-3. Whenever the status is not ``ok``, ``q_hat`` and
+``H_hat`` are zeros, so no consumer can use a wrong vector by accident; ``basis`` keeps the
+numerical kernel for diagnostics.
 
 Frames: all 4-vectors are in the (conditioned) projective frame of the stereo rig; points are
 columns ``(4,)`` oriented (first camera's zeta > 0), planes ``(4,)`` with ``a @ M = 0`` on
@@ -58,7 +61,7 @@ SINGULAR = "singular"
 DEGENERATE = "degenerate"
 
 DEFAULT_RTOL = 1e-2
-DEFAULT_SINGULAR_RTOL = 1e-3
+DEFAULT_SINGULAR_RTOL = 1e-4
 
 TRANSLATION = "translation"
 REVOLUTION = "revolution"

@@ -113,6 +113,7 @@ class TrajectoryGenerator(LeafSystem):
         self._N = len(on_face)
         self._on_face = np.asarray(on_face, bool) & np.all(np.isfinite(model.M_home), axis=0)
         self._a_inf = plane_at_infinity(model.kinematics.H_hat)
+        self._M_home = np.nan_to_num(model.M_home)
         self._centres = model.stereo.optical_centres()
         self._P1, self._P2 = model.stereo.P1, model.stereo.P2
         self.layout = GuidanceLayout(self._n)
@@ -160,13 +161,24 @@ class TrajectoryGenerator(LeafSystem):
         """The guidance for points A (4, N), target (4, N), joints q (n,)."""
         t0 = time.perf_counter()
         use = valid & valid_target
+        if not (np.all(np.isfinite(A[:, use])) and np.all(np.isfinite(q))):
+            return Guidance(ControllerStatus.NAN_INPUT)
+        H_bar, ops_q = self._model.kinematics.forward_and_operators(q)
+        gate = self._cfg.prediction_gate_px
+        if gate > 0 and use.any():
+            # A wrong detection that happens to lie on its epipolar line passes the
+            # reconstruction's test; the model's prediction at the measured joints
+            # catches it (the gate allows for the motion during the latency).
+            k = np.flatnonzero(use)
+            seen = self._model.stereo.project(A[:, k])
+            pred = self._model.stereo.project(H_bar @ self._M_home[:, k])
+            miss = np.maximum(np.hypot(*(seen[0] - pred[0])), np.hypot(*(seen[1] - pred[1])))
+            use = use.copy()
+            use[k[miss > gate]] = False
         face = np.flatnonzero(use & self._on_face)
         centre = self._cfg.centre_marker
         if len(face) < 3 or (centre >= 0 and not use[centre]):
             return Guidance(ControllerStatus.MARKERS_MISSING)
-        if not (np.all(np.isfinite(A[:, use])) and np.all(np.isfinite(q))):
-            return Guidance(ControllerStatus.NAN_INPUT)
-        ops_q = self._model.kinematics.operators_at(q)
         part = partition_task(
             A,
             A_target,

@@ -14,6 +14,12 @@ from projservo_drake.observations import (
     unpack_observation,
 )
 
+#: A triangulated marker whose reprojection misses its detection by more than
+#: this (px, either camera) is an outlier: a wrong detection in one image is
+#: almost never on the epipolar line of the right one. Noise of 0.5 px gives
+#: residuals of about 0.4 px; a marker swap or a stray blob gives tens of px.
+MAX_REPROJECTION_PX = 3.0
+
 
 class ProjectiveReconstruction(LeafSystem):
     """Triangulates every marker seen by both cameras.
@@ -21,13 +27,16 @@ class ProjectiveReconstruction(LeafSystem):
     Input ``observations``: (6 N + 1,) stereo observation.
     Output ``points``: (5 N + 1,) ``[M (4 N, marker-major), valid (N), t_capture]``
     with ``M`` the oriented projective points (first camera's depth scale > 0)
-    in the identified frame; a marker not seen by both cameras is invalid.
+    in the identified frame; a marker not seen by both cameras, or whose
+    reprojection misses its detections by more than ``max_reprojection_px``
+    (an outlier), is invalid.
     The output depends on the input only (the sensor holds it between frames).
     """
 
-    def __init__(self, *, stereo, n_markers: int):
+    def __init__(self, *, stereo, n_markers: int, max_reprojection_px: float = MAX_REPROJECTION_PX):
         super().__init__()
         self._stereo = stereo
+        self._max_px = max_reprojection_px
         self._n = n_markers
         self._in = self.DeclareVectorInputPort("observations", observation_size(n_markers))
         self.DeclareVectorOutputPort(
@@ -39,13 +48,15 @@ class ProjectiveReconstruction(LeafSystem):
 
     def _calc(self, context, output):
         obs = unpack_observation(self._in.Eval(context), self._n)
-        output.SetFromVector(reconstruct(self._stereo, obs))
+        output.SetFromVector(reconstruct(self._stereo, obs, self._max_px))
 
 
-def reconstruct(stereo, obs) -> np.ndarray:
+def reconstruct(stereo, obs, max_reprojection_px: float = MAX_REPROJECTION_PX) -> np.ndarray:
     """Packed points of a stereo observation (see ProjectiveReconstruction).
 
     The same vector as ``pack_points(M, valid, t_capture)``, written in place.
+    Markers whose reprojection residual exceeds ``max_reprojection_px`` are
+    reported invalid (outlier rejection).
     """
     valid = obs.valid_both
     N = obs.n_markers
@@ -56,6 +67,12 @@ def reconstruct(stereo, obs) -> np.ndarray:
         if valid.any():
             M[:, valid] = stereo.triangulate(obs.m1[:, valid], obs.m2[:, valid])
     valid = valid & np.isfinite(M).all(axis=0)
+    if valid.any() and np.isfinite(max_reprojection_px):
+        r1, r2 = stereo.project(M[:, valid])
+        d = np.maximum(np.hypot(*(r1 - obs.m1[:, valid])), np.hypot(*(r2 - obs.m2[:, valid])))
+        keep = valid.copy()
+        keep[valid] = d <= max_reprojection_px
+        valid = keep
     out = np.empty(points_size(N))
     Mt = out[: 4 * N].reshape(N, 4)  # marker-major
     Mt[:] = M.T
