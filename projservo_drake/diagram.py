@@ -114,7 +114,6 @@ def add_velocity_interface(builder, world: World, scenario: Scenario, command_po
     """
     plant = world.plant
     n = plant.num_positions()
-    a = scenario.arm_interface
     lag_s = scenario.faults.joint_lag_s
     if lag_s > 0:
         lag = builder.AddSystem(FirstOrderLowPassFilter(lag_s, n))
@@ -125,6 +124,22 @@ def add_velocity_interface(builder, world: World, scenario: Scenario, command_po
     integrator.set_name("velocity_integrator")
     desired = builder.AddSystem(Multiplexer([n, n]))
     desired.set_name("desired_state")
+    builder.Connect(command_port, integrator.get_input_port(0))
+    builder.Connect(integrator.get_output_port(0), desired.get_input_port(0))
+    builder.Connect(command_port, desired.get_input_port(1))
+    add_joint_tracking(builder, world, scenario, desired.get_output_port(0))
+    return integrator
+
+
+def add_joint_tracking(builder, world: World, scenario: Scenario, desired_state_port):
+    """InverseDynamicsController of the arm tracking ``desired_state_port`` ([q, v]).
+
+    Gravity and inertia compensated; PD gains of ``scenario.arm_interface``.
+    Returns the controller.
+    """
+    plant = world.plant
+    n = plant.num_positions()
+    a = scenario.arm_interface
     idc = builder.AddSystem(
         InverseDynamicsController(
             plant,
@@ -135,13 +150,10 @@ def add_velocity_interface(builder, world: World, scenario: Scenario, command_po
         )
     )
     idc.set_name("inverse_dynamics")
-    builder.Connect(command_port, integrator.get_input_port(0))
-    builder.Connect(integrator.get_output_port(0), desired.get_input_port(0))
-    builder.Connect(command_port, desired.get_input_port(1))
-    builder.Connect(desired.get_output_port(0), idc.get_input_port_desired_state())
+    builder.Connect(desired_state_port, idc.get_input_port_desired_state())
     builder.Connect(plant.get_state_output_port(world.arm), idc.get_input_port_estimated_state())
     builder.Connect(idc.get_output_port_control(), plant.get_actuation_input_port(world.arm))
-    return integrator
+    return idc
 
 
 def build_closed_loop(

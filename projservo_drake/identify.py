@@ -55,11 +55,11 @@ def collect_trials(scenario: Scenario, *, progress: bool = False):
     each pose ``settle_s`` before the capture; the sensor has no latency here.
     """
     from pydrake.systems.analysis import Simulator
-    from pydrake.systems.controllers import InverseDynamicsController
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
+    from projservo_drake.diagram import add_joint_tracking
     from projservo_drake.observations import unpack_observation
     from projservo_drake.systems.sensors import IdealStereoSensor
     from projservo_drake.world import build_world
@@ -101,20 +101,8 @@ def collect_trials(scenario: Scenario, *, progress: bool = False):
         raise ScenarioError("identification.trial_angles_deg: a trial pose leaves the joint limits")
     traj = PiecewisePolynomial.CubicShapePreserving(times, Q, zero_end_point_derivatives=True)
     src = builder.AddSystem(TrajectorySource(traj, output_derivative_order=1))
-    a = scenario.arm_interface
     n = plant.num_positions()
-    idc = builder.AddSystem(
-        InverseDynamicsController(
-            plant,
-            kp=np.full(n, a.kp),
-            ki=np.full(n, a.ki),
-            kd=np.full(n, a.kd),
-            has_reference_acceleration=False,
-        )
-    )
-    builder.Connect(src.get_output_port(), idc.get_input_port_desired_state())
-    builder.Connect(plant.get_state_output_port(world.arm), idc.get_input_port_estimated_state())
-    builder.Connect(idc.get_output_port_control(), plant.get_actuation_input_port(world.arm))
+    add_joint_tracking(builder, world, scenario, src.get_output_port())
     sensor = builder.AddSystem(
         IdealStereoSensor(
             cameras=world.cameras,
