@@ -237,7 +237,7 @@ def build_closed_loop(
                 on_face=world.tool.on_face,
                 config=scenario.trajectory,
                 rate_hz=s.rate_hz,
-                offset_s=0.5 * scenario.controller.delay_s,
+                offset_s=scenario.controller.delay_s,
             )
         )
         generator.set_name("trajectory_generator")

@@ -97,12 +97,14 @@ class TrajectoryGenerator(LeafSystem):
     Inputs: ``points`` and ``target_points`` ((5 N + 1,), from
     ProjectiveReconstruction: the current and the goal images), and
     ``joint_positions`` (n).
-    Outputs: ``guidance_object`` (abstract :class:`Guidance`) and ``guidance``
-    (vector, :class:`GuidanceLayout`, for logging), both computed from the
-    inputs, the time and the reference latch.
+    Outputs: ``guidance_object`` (abstract :class:`Guidance`, computed from the
+    inputs, the time and the reference latch) and ``guidance`` (vector,
+    :class:`GuidanceLayout`, for logging: the snapshot of the last update).
     State: the reference latch ``[latched, t0, e0 (4), plateau_t, plateau_r,
-    plateau_p]``, set at the first frame with a valid partition (discrete
-    update at the sensor rate, ``offset_s`` after the frame).
+    plateau_p]``, set at the first frame with a valid partition, and the
+    snapshot; both written by a discrete update at the sensor rate,
+    ``offset_s`` after the frame (give it the controller's delay, so the
+    partition the controller evaluates is the one recorded).
     """
 
     def __init__(self, *, model, on_face, config, rate_hz: float, offset_s: float):
@@ -136,11 +138,17 @@ class TrajectoryGenerator(LeafSystem):
             self._calc_object,
             prerequisites_of_calc=prereq,
         )
+        # The logged vector is a snapshot taken by the update, at the controller's
+        # update time: the controller's evaluation of ``guidance_object`` is then
+        # reused from the cache instead of partitioning again for the logger.
+        blank = np.zeros(self.layout.size)
+        blank[self.layout.slices["status"]] = float(ControllerStatus.NO_OBSERVATION)
+        self._snapshot = self.DeclareDiscreteState(blank)
         self.DeclareVectorOutputPort(
             "guidance",
             BasicVector(self.layout.size),
-            self._calc_vector,
-            prerequisites_of_calc={self._obj.cache_entry().ticket()},
+            lambda c, o: o.SetFromVector(c.get_discrete_state(self._snapshot).get_value()),
+            prerequisites_of_calc={self.discrete_state_ticket(self._snapshot)},
         )
 
     # -- profiles -----------------------------------------------------------------------
@@ -222,8 +230,7 @@ class TrajectoryGenerator(LeafSystem):
             g.reference = Reference((1.0 - mu4) * e0, -dmu4 * e0)
         value.set_value(g)
 
-    def _calc_vector(self, context, output):
-        g = self._obj.Eval(context)
+    def _guidance_vector(self, context, g) -> np.ndarray:
         L = self.layout.slices
         y = np.zeros(self.layout.size)
         y[L["status"]] = float(g.status)
@@ -242,15 +249,16 @@ class TrajectoryGenerator(LeafSystem):
         if g.reference is not None:
             y[L["e_ref"]] = g.reference.e_ref
             y[L["de_ref"]] = g.reference.de_ref
-        output.SetFromVector(y)
+        return y
 
     # -- the reference latch ------------------------------------------------------------
     def _update(self, context, discrete_state):
-        latch = context.get_discrete_state(self._latch).get_value()
-        if latch[0] > 0.5 or not self._cfg.feed_forward:
-            return
         g = self._obj.Eval(context)
-        if g.status != ControllerStatus.OK:
+        discrete_state.get_mutable_vector(self._snapshot).set_value(
+            self._guidance_vector(context, g)
+        )
+        latch = context.get_discrete_state(self._latch).get_value()
+        if latch[0] > 0.5 or not self._cfg.feed_forward or g.status != ControllerStatus.OK:
             return
         p = g.partition
         chosen = self._profiles()
