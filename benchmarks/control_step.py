@@ -46,31 +46,18 @@ def main() -> int:
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
 
-    from pydrake.systems.framework import DiagramBuilder
-
-    from projservo_drake.diagram import goal_images
+    from projservo_drake.diagram import task_observations
     from projservo_drake.identify import projective_model_for
-    from projservo_drake.observations import pack_observation, unpack_observation, unpack_points
+    from projservo_drake.observations import unpack_points
     from projservo_drake.scenario import ControllerConfig, load_scenario
     from projservo_drake.systems.controllers import ControllerSetup, DirectTwo, StackedPinv
     from projservo_drake.systems.generator import TrajectoryGenerator
     from projservo_drake.systems.reconstruction import reconstruct
-    from projservo_drake.systems.sensors import capture
-    from projservo_drake.world import build_world, solve_goal_configuration
 
     s = load_scenario(args.scenario)
     model, _ = projective_model_for(s)
-    world = build_world(DiagramBuilder(), s, with_rig=False)
-    q = np.radians(s.task.start_q_deg)
-    _, X_goal = solve_goal_configuration(s, q)
-    ctx = world.plant.CreateDefaultContext()
-    world.plant.SetPositions(ctx, q)
-    X_start = world.plant.EvalBodyPoseInWorld(ctx, world.tool_body).GetAsMatrix4()
-    rng = np.random.default_rng(0)
-    (u1, v1), (u2, v2) = capture(world.cameras, X_start, world.tool, s.sensor.noise_px, rng)
+    world, q, _, obs, goal = task_observations(s)
     N = world.tool.n_markers
-    obs = unpack_observation(pack_observation(u1, u2, v1, v2, 0.0), N)
-    goal = unpack_observation(goal_images(s, world, X_goal), N)
     target = unpack_points(reconstruct(model.stereo, goal), N)
 
     setup = ControllerSetup(

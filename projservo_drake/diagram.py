@@ -85,6 +85,27 @@ def goal_images(scenario: Scenario, world: World, X_WT_goal, q_goal=None) -> np.
     return pack_observation(uv1, uv2, v1, v2, 0.0)
 
 
+def task_observations(scenario: Scenario, *, seed=0):
+    """The task's first frame and goal images, outside any simulation.
+
+    Returns (world, q_start, q_goal, start observation, goal observation), the
+    observations as StereoObservation; the start frame carries the sensor's
+    noise (drawn with ``seed``). For benchmarks and offline figures.
+    """
+    world = build_world(DiagramBuilder(), scenario, with_rig=False)
+    q = np.radians(scenario.task.start_q_deg)
+    q_goal, X_goal = solve_goal_configuration(scenario, q)
+    ctx = world.plant.CreateDefaultContext()
+    world.plant.SetPositions(ctx, q)
+    X_start = world.plant.EvalBodyPoseInWorld(ctx, world.tool_body).GetAsMatrix4()
+    rng = np.random.default_rng(seed)
+    (u1, v1), (u2, v2) = capture(world.cameras, X_start, world.tool, scenario.sensor.noise_px, rng)
+    N = world.tool.n_markers
+    start = unpack_observation(pack_observation(u1, u2, v1, v2, 0.0), N)
+    goal = unpack_observation(goal_images(scenario, world, X_goal, q_goal), N)
+    return world, q, q_goal, start, goal
+
+
 def rendered_goal_images(scenario: Scenario, q_goal) -> np.ndarray:
     """Goal images of the rendered sensor: the goal pose rendered, markers detected.
 

@@ -27,28 +27,15 @@ PROFILES = {
 
 def task_partition(scenario):
     """(model, generator guidance, current points, face indices) at the task's start."""
-    from pydrake.systems.framework import DiagramBuilder
-
-    from projservo_drake.diagram import goal_images
+    from projservo_drake.diagram import task_observations
     from projservo_drake.identify import projective_model_for
-    from projservo_drake.observations import pack_observation, unpack_observation, unpack_points
+    from projservo_drake.observations import unpack_points
     from projservo_drake.systems.generator import TrajectoryGenerator
     from projservo_drake.systems.reconstruction import reconstruct
-    from projservo_drake.systems.sensors import capture
-    from projservo_drake.world import build_world, solve_goal_configuration
 
     model, _ = projective_model_for(scenario)
-    world = build_world(DiagramBuilder(), scenario, with_rig=False)
-    q = np.radians(scenario.task.start_q_deg)
-    _, X_goal = solve_goal_configuration(scenario, q)
-    ctx = world.plant.CreateDefaultContext()
-    world.plant.SetPositions(ctx, q)
-    X_start = world.plant.EvalBodyPoseInWorld(ctx, world.tool_body).GetAsMatrix4()
+    world, q, _, start, goal = task_observations(scenario, seed=[scenario.sensor.seed, 0])
     N = world.tool.n_markers
-    rng = np.random.default_rng([scenario.sensor.seed, 0])
-    (u1, v1), (u2, v2) = capture(world.cameras, X_start, world.tool, scenario.sensor.noise_px, rng)
-    start = unpack_observation(pack_observation(u1, u2, v1, v2, 0.0), N)
-    goal = unpack_observation(goal_images(scenario, world, X_goal), N)
     A, valid, _ = unpack_points(reconstruct(model.stereo, start), N)
     At, valid_t, _ = unpack_points(reconstruct(model.stereo, goal), N)
     gen = TrajectoryGenerator(

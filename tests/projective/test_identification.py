@@ -227,9 +227,8 @@ def test_dlt_homography_4d_recovers_displacement(world):
     rng = np.random.default_rng(0)
     M = np.vstack([rng.normal(size=(3, 8)), np.ones((1, 8))])
     H = np.eye(4) + 0.3 * rng.normal(size=(4, 4))
-    H /= np.linalg.det(H) ** 0.25 if np.linalg.det(H) > 0 else 1.0
-    if np.linalg.det(H) <= 0:
-        pytest.skip("random draw without positive determinant")
+    assert np.linalg.det(H) > 0  # the seeded draw is a proper homography
+    H /= np.linalg.det(H) ** 0.25
     H = H if np.trace(H) > 0 else -H
     Mb = (H @ M) * rng.uniform(0.5, 2.0, size=8)  # arbitrary projective scales
     np.testing.assert_allclose(dlt_homography_4d(M, Mb), H, atol=1e-9)
