@@ -159,14 +159,20 @@ def direct_two(
     *,
     max_joint_speed: float | None = None,
     reference: Reference | None = None,
+    fused: tuple | None = None,
 ) -> np.ndarray:
     """directTWO [30]: ``q̇ = [q_hat_t q_hat_s] r`` with ``r = Λ e``, e = (τ, θs).
 
     partition: a Partition (status ok); gains: (2,) (λt, λs), 1/s; ops_q: (n, 4, 4) joint
-    operators at Q (for q_hat_s). reference: optional, on e = (τ, θs). Returns q̇ (n,), rad/s.
+    operators at Q (for q_hat_s). reference: optional, on e = (τ, θs). fused: optional
+    ``(q_hat_s, θs)`` already computed by :func:`fused_rotation` for this partition.
+    Returns q̇ (n,), rad/s.
     """
     _check(partition)
-    qs, _, ts = fused_rotation(partition, ops_q)
+    if fused is None:
+        qs, _, ts = fused_rotation(partition, ops_q)
+    else:
+        qs, ts = np.asarray(fused[0], float), float(fused[1])
     e = np.array([partition.tau, ts])
     r = _rates(e, gains, reference)
     qdot = r[0] * partition.translation.q_hat + r[1] * qs

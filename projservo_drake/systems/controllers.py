@@ -470,7 +470,8 @@ class DirectTwo(DirectLaw):
         ref = None
         if g.reference is not None:
             ref = Reference(g.reference.e_ref[[0, 3]], g.reference.de_ref[[0, 3]])
-        return direct_two(g.partition, gains, g.ops_q, reference=ref)
+        # The generator has fused the rotations already.
+        return direct_two(g.partition, gains, g.ops_q, reference=ref, fused=(g.q_s, g.theta_s))
 
 
 CONTROLLERS: dict[str, type] = {

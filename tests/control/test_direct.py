@@ -174,3 +174,18 @@ def test_singular_partition_raises_instead_of_nan(setup):
         direct_three(p, [1.0, 1.0, 1.0])
     with pytest.raises(ControlError):
         direct_two(p, [1.0, 1.0], ops)
+
+
+def test_direct_two_with_a_precomputed_fusion_is_the_same_law(setup):
+    """Passing the generator's (q_hat_s, θs) gives exactly what direct_two computes itself."""
+    scene, kin, A_home, _ = setup
+    q0 = scene.world.q_home
+    X = scene.world.marker_points(q0)
+    c = X[:, FACE].mean(axis=1)
+    R = Rotation.from_rotvec(np.radians([20.0, -35.0, 50.0])).as_matrix()
+    part, ops = _partition(setup, q0, scene.from_euclid(rigid(X, R, c)))
+    assert part.ok
+    qs, _, ts = fused_rotation(part, ops)
+    a = direct_two(part, [0.5, 0.7], ops)
+    b = direct_two(part, [0.5, 0.7], ops, fused=(qs, ts))
+    np.testing.assert_array_equal(a, b)
