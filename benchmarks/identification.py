@@ -31,6 +31,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from tqdm import tqdm
@@ -39,6 +40,10 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from projservo_drake.analysis.ground_truth import (  # noqa: E402
+    true_projective_frame,
+    workspace_projective_frame,
+)
 from projservo_drake.projective.identification import (  # noqa: E402
     RECOMMENDED_TRIAL_ANGLES_DEG,
     HomeObservation,
@@ -106,28 +111,6 @@ def synthetic_source(noise_px: float, rng, angles_deg=RECOMMENDED_TRIAL_ANGLES_D
     )
 
 
-def _dlt_4d(M, X):
-    """H (4, 4) with (X, 1) ~ H M, normalized 4D DLT; M (4, K), X (3, K)."""
-    from projservo_drake.projective.identification import dlt_homography_4d
-
-    return dlt_homography_4d(M, np.vstack([X, np.ones((1, X.shape[1]))]))
-
-
-def _frame_from_cameras(stereo, cameras):
-    """H_PE (4, 4) with mu_k P_k = P_k^E H_PE, least squares over both cameras."""
-    rows = []
-    for k, (P, Pe) in enumerate(zip((stereo.P1, stereo.P2), cameras)):
-        P = P / np.linalg.norm(P)
-        Pe = Pe / np.linalg.norm(Pe)
-        A = np.zeros((12, 18))
-        for a in range(3):
-            for b in range(4):
-                A[4 * a + b, b:16:4] = Pe[a]
-                A[4 * a + b, 16 + k] = -P[a, b]
-        rows.append(A)
-    return np.linalg.svd(np.vstack(rows))[2][-1][:16].reshape(4, 4)
-
-
 def _operator_errors(H_hat, twists, H_PE):
     H_inv = np.linalg.inv(H_PE)
     errs = []
@@ -146,9 +129,15 @@ def evaluate(model, data: IdentificationData, qs) -> dict:
         r.append(np.concatenate([p1 - m1, p2 - m2]).ravel())
         M.append(triangulate(model.stereo.P1, model.stereo.P2, m1, m2))
         X.append(data.true_points(q))
-    ws = _operator_errors(model.H_hat, data.true_twists, _dlt_4d(np.hstack(M), np.hstack(X)))
+    ws = _operator_errors(
+        model.H_hat, data.true_twists, workspace_projective_frame(np.hstack(M), np.hstack(X))
+    )
     cam = _operator_errors(
-        model.H_hat, data.true_twists, _frame_from_cameras(model.stereo, data.true_cameras)
+        model.H_hat,
+        data.true_twists,
+        true_projective_frame(
+            model.stereo.P1, model.stereo.P2, [SimpleNamespace(P=P) for P in data.true_cameras]
+        ),
     )
     return {
         "prediction_rms_px": float(np.sqrt(np.mean(np.concatenate(r) ** 2))),
