@@ -318,11 +318,45 @@ def _pixel_gap2(Pl, x, y) -> float:
 
 
 _KINDS = (TRANSLATION, REVOLUTION, PLANAR_REVOLUTION)
-# Rows of the stacked primitive products (n, 2, 4, 5) (plane rows Ĥ^T z, point rows Ĥ z, for the
-# columns z = a, p1, p2, A_c, X2) that each primitive uses, and the primitives of each mechanism.
-_ROW_OF = np.array([0, 0, 0, 1, 1])
-_COL_OF = np.arange(5)
-_FIRST, _SECOND = (1, 3, 0), (2, 4, 3)  # translation [14]: p1, p2; hinge [15]: A_c, X2; planar [16]
+_SUBSCRIPTS_PLANES = "jki,lki->ijl"  # Grams of plane rows (n, 4, 3) per primitive: (3, n, n)
+
+
+class FaceSide:
+    """One side of a task (current or target) as the partition uses it.
+
+    F: (4, K) face markers, unit columns; plane: oriented least-squares face plane (4-list);
+    centre: ``A_c`` (unit 4-list). Built by :func:`face_side`; the target's side is fixed over a
+    run, so a control loop builds it once and passes it as ``partition(..., target=...)``.
+    """
+
+    __slots__ = ("F", "plane", "centre", "key")
+
+    def __init__(self, F, plane, centre, key=None):
+        self.F, self.plane, self.centre, self.key = F, plane, centre, key
+
+
+def face_side(A: np.ndarray, face, a_inf, centre: int | None = None) -> FaceSide:
+    """The face markers of ``A`` (4, N), their oriented plane and centre (see :func:`partition`).
+
+    a_inf: (4,) plane at infinity (for the centroid's chart); centre: marker index or None.
+    """
+    F = A[:, face]
+    F = F / np.sqrt(np.einsum("ik,ik->k", F, F))
+    p = _dsyev(F @ F.T)[1][:, 0].tolist()
+    Fl = F.T.tolist()
+    if _dot(_gcross_l(Fl[0], Fl[1], Fl[2]), p) < 0.0:
+        p = [-x for x in p]
+    if centre is None:
+        # Centroid in the chart of a_∞, keeping the markers' sign of ρ.
+        ai = np.asarray(a_inf, float).tolist()
+        c = [0.0, 0.0, 0.0, 0.0]
+        for x in Fl:
+            iw = 1.0 / _dot(ai, x)
+            c = [c[0] + x[0] * iw, c[1] + x[1] * iw, c[2] + x[2] * iw, c[3] + x[3] * iw]
+        c = _scaled(c, math.copysign(1.0, _dot(ai, Fl[0])) / math.sqrt(_dot(c, c)))
+    else:
+        c = _unit_l(A[:, centre].tolist())
+    return FaceSide(F, p, c)
 
 
 def partition(
@@ -338,6 +372,8 @@ def partition(
     rtol: float = mech.DEFAULT_RTOL,
     singular_rtol: float = mech.DEFAULT_SINGULAR_RTOL,
     a_inf: np.ndarray | None = None,
+    target: FaceSide | None = None,
+    positive_angles: bool = False,
 ) -> Partition:
     """Partition the task ``A -> A_target`` into (τ, θr, θp) and three mechanisms [17]-[22].
 
@@ -349,44 +385,27 @@ def partition(
     pixel_tol: degenerate-part threshold, pixels. rtol, singular_rtol: see mechanisms.
     a_inf: (4,) plane_at_infinity(ops_q) if already known; it is a property of the frame,
         constant over a run, so callers in a loop should pass it.
+    target: ``face_side(A_target, face, a_inf, centre)`` if already known (A_target is then
+        not read); constant over a run.
+    positive_angles: report θr, θp >= 0, flipping their mechanisms' signs where needed (a
+        mechanism's sign is a convention; ``θ Ĥ`` is what is defined).
     """
     n = ops_q.shape[0]
     ai_arr = plane_at_infinity(ops_q) if a_inf is None else np.asarray(a_inf, float)
     ai = ai_arr.tolist()
-    face = np.asarray(face)
-    K = face.shape[0]
-    # B[0] = F, B[1] = Fs: the face markers, current and target, unit columns.
-    B = np.stack((A, A_target))[:, :, face]
-    B /= np.sqrt((B * B).sum(axis=1))[:, None, :]
-    F, Fs = B[0], B[1]
-
-    # Face planes: least-squares planes, oriented like gcross of the first three markers.
-    Gf = B @ B.transpose(0, 2, 1)
-    tri = B[:, :, :3].transpose(0, 2, 1).tolist()
-    planes = []
-    for i in range(2):
-        p = _dsyev(Gf[i])[1][:, 0].tolist()
-        planes.append(p if _dot(_gcross_l(*tri[i]), p) >= 0.0 else [-x for x in p])
-    a, a_s = planes
-
-    if centre is None:
-        # Centroid in the chart of a_∞, keeping the markers' sign of ρ.
-        W = ai_arr @ B  # (2, K)
-        C = (B @ (1.0 / W)[:, :, None]).tolist()
-        w0 = W[:, 0].tolist()
-        A_c = _scaled([v[0] for v in C[0]], math.copysign(1.0, w0[0]))
-        A_cs = _scaled([v[0] for v in C[1]], math.copysign(1.0, w0[1]))
-        A_c = _scaled(A_c, 1.0 / math.sqrt(_dot(A_c, A_c)))
-        A_cs = _scaled(A_cs, 1.0 / math.sqrt(_dot(A_cs, A_cs)))
-    else:
-        A_c = _unit_l(A[:, centre].tolist())
-        A_cs = _unit_l(A_target[:, centre].tolist())
+    cur = face_side(A, face, ai_arr, centre)
+    if target is None:
+        target = face_side(A_target, face, ai_arr, centre)
+    F, a, A_c = cur.F, cur.plane, cur.centre
+    Fs, a_s, A_cs = target.F, target.plane, target.centre
+    K = F.shape[1]
 
     # a_t = H_t(-τ)^-T a* [18]: the plane of the pencil (a*, a_∞) through A_c, i.e. the target
     # plane translated back onto the centre. Equal to [18] for operators of one frame, and it
     # lets the three kernels be solved together.
     k_t = _dot(a_s, A_c) / _dot(ai, A_c)
-    a_t = _unit_l([a_s[i] - k_t * ai[i] for i in range(4)])
+    a_t = _unit_l([a_s[0] - k_t * ai[0], a_s[1] - k_t * ai[1], a_s[2] - k_t * ai[2],
+                   a_s[3] - k_t * ai[3]])  # fmt: skip
     cos_planes = _dot(a, a_t)
     exact_parallel = 1.0 - abs(cos_planes) < _PARALLEL_PLANES
     if not exact_parallel:
@@ -401,124 +420,109 @@ def partition(
     else:
         # Same plane (a zero hinge, or backside-up: half a turn about the line from A_c to the
         # farthest face marker).
-        Ac = np.array(A_c)
-        X2 = F[:, int(np.argmax(((F - Ac[:, None]) ** 2).sum(axis=0)))].tolist()
+        X2 = max(F.T.tolist(), key=lambda x: sum((x[i] - A_c[i]) ** 2 for i in range(4)))
     cc = _dot(A_c, A_cs)
     # The centre already on target (in pixels): decided first, so that no ill-defined axis
     # reaches [18].
     Pl = P1.tolist() + P2.tolist()
-    trans_zero = _pixel_gap2(Pl, A_c, A_cs) <= pixel_tol * pixel_tol
+    tol2 = pixel_tol * pixel_tol
+    trans_zero = _pixel_gap2(Pl, A_c, A_cs) <= tol2
     p1, p2 = (A_c, A_c) if trans_zero else _axis_planes_l(A_c, A_cs)
 
     # Stacked Jacobians [14]-[16] on the column-equilibrated operators Ĥ_j|Q / ||Ĥ_j|Q||_F: plane
-    # rows Ĥ^T z and point rows Ĥ z of the primitives z in one product, then the 6 x 6 Gram
-    # matrix of each mechanism as the sum of its two primitives' Grams.
+    # rows Ĥ^T z (z = a, p1, p2) and point rows Ĥ z (z = A_c, X2) of all primitives in two
+    # products, the Grams of all primitives in two more, then each mechanism's 6 x 6 Gram as
+    # the sum of its two primitives' Grams.
     d = 1.0 / np.sqrt(np.einsum("jkl,jkl->j", ops_q, ops_q))
     opsd = ops_q * d[:, None, None]
-    Y = (
-        np.concatenate((opsd.transpose(0, 2, 1), opsd), axis=1) @ np.array([a, p1, p2, A_c, X2]).T
-    )  # (n, 8, 5)
-    Q = Y.reshape(n, 2, 4, 5)[:, _ROW_OF, :, _COL_OF]  # (5, n, 4): Jacobian rows per primitive
-    Gc = Q @ Q.transpose(0, 2, 1)
-    eig = [_dsyev(Gc[i] + Gc[j]) for i, j in zip(_FIRST, _SECOND)]
-    V0 = np.array([e[1][:, 0] for e in eig])  # (3, n): kernel vectors of J D
-    Hf = (V0 @ opsd.reshape(n, 16)).tolist()  # Σ_j (D v)_j Ĥ_j|Q per mechanism
-    vl = (V0 * d).tolist()
+    Yl = opsd.transpose(0, 2, 1) @ np.array((a, p1, p2)).T  # (n, 4, 3)
+    Yp = opsd @ np.array((A_c, X2)).T  # (n, 4, 2)
+    Gl = np.einsum(_SUBSCRIPTS_PLANES, Yl, Yl)
+    Gp = np.einsum(_SUBSCRIPTS_PLANES, Yp, Yp)
+    eig = (_dsyev(Gl[1] + Gl[2]), _dsyev(Gp[0] + Gp[1]), _dsyev(Gl[0] + Gp[0]))
+    V0 = np.array((eig[0][1][:, 0], eig[1][1][:, 0], eig[2][1][:, 0]))  # (3, n): kernels of J D
+    Hf = V0 @ opsd.reshape(n, 16)  # Σ_j (D v)_j Ĥ_j|Q per mechanism
+    vl = V0 * d
+    H3 = Hf.reshape(3, 4, 4)
+    # Per mechanism: ||H||_F² (the fixing-motion test) and -tr(H²)/2 (a rotation's scale²).
+    fix_s2 = np.concatenate((np.einsum("kij,kij->k", H3, H3), np.einsum("kij,kji->k", H3, H3)))
+    fix_s2 = fix_s2.tolist()
+    S = np.sqrt(np.maximum(np.array((eig[0][0], eig[1][0], eig[2][0])), 0.0))[:, ::-1]
+    Sl = S.tolist()
+    vll = vl.tolist()
 
     # Status and scale of each mechanism (see mechanisms.mechanism_from_gram).
-    rows, status, svl = [], [], []
+    status, rows = [], []
     for i in range(3):
-        sv = [math.sqrt(x) if x > 0.0 else 0.0 for x in reversed(eig[i][0].tolist())]
-        H = Hf[i]
-        fixing = math.sqrt(sum(x * x for x in H))
-        st = mech.classify(sv, fixing, rtol, singular_rtol)
+        st = mech.classify(Sl[i], math.sqrt(fix_s2[i]), rtol, singular_rtol)
         k = 0.0
         if st == OK:
             if i == 0:
-                k = 1.0 / math.sqrt(sum(x * x for x in vl[i]))
+                v = vll[0]
+                k = 1.0 / math.sqrt(_dot6(v, v))
             else:
-                s2 = -0.5 * sum(H[4 * r + c] * H[4 * c + r] for r in range(4) for c in range(4))
+                s2 = -0.5 * fix_s2[3 + i]
                 if s2 > 0.0:
                     k = 1.0 / math.sqrt(s2)
                 else:  # the kernel is no rotation (cannot happen for a consistent model)
                     st = NOT_REACHABLE
-            if max(vl[i], key=abs) < 0.0:
+            if max(vll[i], key=abs) < 0.0:
                 k = -k
         status.append(st)
-        svl.append(sv)
         rows.append(k)
 
+    hinge_zero = exact_parallel and cos_planes > 0.0
+    vecs = np.array((A_c, A_cs, a, a_s, a_t))
+    worst = _worst_status(status, trans_zero, hinge_zero)
+    if worst != OK:
+        mechs = _mechanisms(status, rows, vl, Hf, S, eig, d, n, trans_zero, hinge_zero)
+        return Partition(0.0, 0.0, 0.0, *mechs, worst, (False, False, False), *vecs)
+
     # [17]: τ on the transversal plane A_c - (A_c . A_c*) A_c* through A_c*; orient Ĥ_t to τ >= 0.
+    Hl = Hf.tolist()
     tau = 0.0
-    run = (
-        _worst_status(status, trans_zero, exact_parallel and cos_planes > 0.0) == OK
-        and not trans_zero
-    )
-    if run:
+    if not trans_zero:
         a_cs = [A_c[i] - cc * A_cs[i] for i in range(4)]
-        tau = -_dot(a_cs, A_c) / (rows[0] * _dot(a_cs, _mat_vec(Hf[0], A_c)))
+        tau = -_dot(a_cs, A_c) / (rows[0] * _dot(a_cs, _mat_vec(Hl[0], A_c)))
         if tau < 0.0:
             rows[0], tau = -rows[0], -tau
-    R = np.array(
-        [[k * x for x in vl[i]] + [k * x for x in Hf[i]] + svl[i] for i, k in enumerate(rows)]
-    )  # (3, n + 16 + n): q_hat, H_hat, singular values of each mechanism
-    mechs = [
-        Mechanism(
-            _KINDS[i],
-            R[i, :n],
-            R[i, n : n + 16].reshape(4, 4),
-            status[i],
-            R[i, n + 16 :],
-            R[i, :n][:, None] if status[i] == OK else eig[i][1][:, :1] * d[:, None],
-        )
-        for i in range(3)
-    ]
-    translation, hinge, planar = mechs
-    if trans_zero:
-        translation = mech.degenerate_mechanism(TRANSLATION, n)
-    hinge_zero = exact_parallel and cos_planes > 0.0
-    if hinge_zero:
-        hinge = mech.degenerate_mechanism(REVOLUTION, n)
-    vecs = np.array([A_c, A_cs, a, a_s, a_t])
-    worst = _worst(translation, hinge, planar)
-    if worst != OK:
-        return Partition(
-            0.0, 0.0, 0.0, translation, hinge, planar, worst, (False, False, False), *vecs
-        )
-
-    # The operators' powers and [I, Ĥ, Ĥ²] as a basis for the exponentials [8] needed below.
-    Hs = R[:, n : n + 16].reshape(3, 4, 4)
-    Hs2 = Hs @ Hs
-    basis = np.concatenate((_I4.reshape(1, 16), R[:, n : n + 16], Hs2.reshape(3, 16)))
     theta_r = 0.0
     if not hinge_zero:
         # [19]-[21]; A_d: the face markers projected (in R^4) onto the least-squares plane a, the
         # one with the widest circle conditions [20] best.
-        Hr = [rows[1] * x for x in Hf[1]]
         if exact_parallel:
             theta_r = math.pi
         else:
+            Hr = [rows[1] * x for x in Hl[1]]
             tH = _vec_mat(a_t, Hr)
             tH2 = _vec_mat(tH, Hr)
             aH = _vec_mat(a, Hr)
-            P = (np.array([tH, tH2, a_t, a]) @ F).tolist()
+            P = (np.array((tH, tH2, a_t, a)) @ F).tolist()
             # (x - a (a . x)) for x = the face markers: A_d.
             c1, c2, c3 = _dot(tH, a), _dot(tH2, a), cos_planes
-            ps = [P[0][j] - c1 * P[3][j] for j in range(K)]
-            pc = [P[1][j] - c2 * P[3][j] for j in range(K)]
-            k = max(range(K), key=lambda i: ps[i] * ps[i] + pc[i] * pc[i])
+            best, kb = -1.0, 0
+            for j in range(K):
+                psj = P[0][j] - c1 * P[3][j]
+                pcj = P[1][j] - c2 * P[3][j]
+                r2 = psj * psj + pcj * pcj
+                if r2 > best:
+                    best, kb, ps, pc = r2, j, psj, pcj
             theta_r = _hinge_root(
-                P[2][k] - c3 * P[3][k] + pc[k],
-                ps[k],
-                -pc[k],
+                P[2][kb] - c3 * P[3][kb] + pc,
+                ps,
+                -pc,
                 cos_planes,
                 _dot(aH, a_t),
                 _dot(_vec_mat(aH, Hr), a_t),
             )
+    # The scaled operators, their squares, and [I, Ĥ, Ĥ²] as a basis for the exponentials [8].
+    Hs = H3 * np.array(rows)[:, None, None]
+    Hs2 = Hs @ Hs
+    basis = np.concatenate((_I4.reshape(1, 16), Hs.reshape(3, 16), Hs2.reshape(3, 16)))
     # Targets translated and hinged back [18], [22]: H_r(-θr) (I - τ Ĥt) Fs.
     sr, cr1 = math.sin(theta_r), 1.0 - math.cos(theta_r)
     M = (
-        np.array([[1.0, -tau, 0.0, 0.0, 0.0, 0.0, 0.0], [1.0, 0.0, -sr, 0.0, 0.0, cr1, 0.0]])
+        np.array(((1.0, -tau, 0.0, 0.0, 0.0, 0.0, 0.0), (1.0, 0.0, -sr, 0.0, 0.0, cr1, 0.0)))
         @ basis
     ).reshape(2, 4, 4)
     Fr = M[1] @ (M[0] @ Fs)
@@ -527,32 +531,51 @@ def partition(
     # Degenerate parts, judged by the pixel motion they cause in either camera.
     sp, cp1 = math.sin(theta_p), 1.0 - math.cos(theta_p)
     Rots = (
-        np.array([[1.0, 0.0, sr, 0.0, 0.0, cr1, 0.0], [1.0, 0.0, 0.0, sp, 0.0, 0.0, cp1]]) @ basis
+        np.array(((1.0, 0.0, sr, 0.0, 0.0, cr1, 0.0), (1.0, 0.0, 0.0, sp, 0.0, 0.0, cp1))) @ basis
     ).reshape(2, 4, 4)
     XY = np.concatenate((F[None], Rots @ F))  # (3, 4, K): markers, hinged, planar-revolved
     x = (np.concatenate((P1, P2)) @ XY).reshape(3, 2, 3, K)
     uv = x[:, :, :2] / x[:, :, 2:]
     e = uv[1:] - uv[0]
     px = (e * e).sum(axis=2).max(axis=(1, 2)).tolist()
-    tol2 = pixel_tol * pixel_tol
     hinge_deg = hinge_zero or px[0] <= tol2
     planar_deg = px[1] <= tol2
-    if hinge_deg and not hinge_zero:
+    if hinge_deg:
         theta_r = 0.0
-        hinge = mech.degenerate_mechanism(REVOLUTION, n)
     if planar_deg:
         theta_p = 0.0
-    return Partition(
-        tau,
-        theta_r,
-        theta_p,
-        translation,
-        hinge,
-        planar,
-        OK,
-        (trans_zero, hinge_deg, planar_deg),
-        *vecs,
-    )
+    if positive_angles:
+        if theta_r < 0.0:
+            theta_r, rows[1] = -theta_r, -rows[1]
+        if theta_p < 0.0:
+            theta_p, rows[2] = -theta_p, -rows[2]
+    mechs = _mechanisms(status, rows, vl, Hf, S, eig, d, n, trans_zero, hinge_deg)
+    return Partition(tau, theta_r, theta_p, *mechs, OK, (trans_zero, hinge_deg, planar_deg), *vecs)
+
+
+def _dot6(x, y) -> float:
+    return sum(x[i] * y[i] for i in range(len(x)))
+
+
+def _mechanisms(status, rows, vl, Hf, S, eig, d, n, trans_zero, hinge_zero):
+    """The three Mechanism objects from the kernel vectors and their scales ``rows``."""
+    k = np.array(rows)[:, None]
+    Q = vl * k
+    H = (Hf * k).reshape(3, 4, 4)
+    out = []
+    for i in range(3):
+        if (i == 0 and trans_zero) or (i == 1 and hinge_zero):
+            out.append(mech.degenerate_mechanism(_KINDS[i], n))
+        elif status[i] == OK:
+            out.append(Mechanism(_KINDS[i], Q[i], H[i], OK, S[i], Q[i][:, None]))
+        else:
+            z = np.zeros(n)
+            out.append(
+                Mechanism(
+                    _KINDS[i], z, np.zeros((4, 4)), status[i], S[i], eig[i][1][:, :1] * d[:, None]
+                )
+            )
+    return out
 
 
 def _worst_status(status, trans_zero: bool, hinge_zero: bool) -> str:

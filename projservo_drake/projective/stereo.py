@@ -298,6 +298,25 @@ def triangulate(P1, P2, m1, m2, *, iterations: int = 2) -> np.ndarray:
     return _triangulate(_DLTConstants(P1, P2), P1, P2, m1, m2, iterations)
 
 
+def triangulate_linear(P1, P2, m1, m2) -> tuple[np.ndarray, np.ndarray]:
+    """One-pass linear triangulation for the control loop: (M (4, N), residual (N,)).
+
+    P1, P2: (3, 4) cameras; m1, m2: (2, N) finite pixels. M: oriented (zeta1 > 0), unit
+    columns, from OpenCV's ``triangulatePoints`` (the DLT, the smallest singular vector of each
+    point's 4 x 4 system, without reweighting). residual: the larger reprojection miss of the
+    two cameras, pixels. On this project's rigs, whose conditioned cameras have commensurate
+    DLT rows and depth ratios zeta1 / zeta2 within a few per cent across the tool, it is as
+    accurate as :func:`triangulate`'s reweighted passes (tests/projective/test_fast_paths.py
+    bounds the difference) at a fraction of the cost.
+    """
+    X = cv2.triangulatePoints(P1, P2, m1, m2)
+    x = np.concatenate((P1, P2)) @ X  # (6, N)
+    X *= np.copysign(1.0 / np.sqrt(np.einsum("ik,ik->k", X, X)), x[2])
+    x = x.reshape(2, 3, -1)
+    e = x[:, :2] / x[:, 2:] - np.stack((m1, m2))
+    return X, np.sqrt((e * e).sum(axis=1).max(axis=0))
+
+
 def project(P, M) -> np.ndarray:
     """Pixels (2, N) of points M (4, N) (or (2,) of a point (4,)) through camera P (3, 4)."""
     x = np.asarray(P, float) @ np.asarray(M, float)
@@ -342,6 +361,11 @@ class ProjectiveStereo:
             cache = (self.P1, self.P2, _DLTConstants(self.P1, self.P2))
             self.__dict__["_dlt"] = cache
         return _triangulate(cache[2], self.P1, self.P2, m1, m2, 2)
+
+    def triangulate_linear(self, m1, m2) -> tuple[np.ndarray, np.ndarray]:
+        """(M (4, N), reprojection residual (N,) px) of finite pixels; see
+        :func:`triangulate_linear`."""
+        return triangulate_linear(self.P1, self.P2, m1, m2)
 
     def project(self, M) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (m1, m2), each (2, N), of points M (4, N)."""

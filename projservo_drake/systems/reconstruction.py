@@ -1,6 +1,6 @@
 """ProjectiveReconstruction: pixels in, oriented projective points out.
 
-Wraps :meth:`projservo_drake.projective.stereo.ProjectiveStereo.triangulate`
+Wraps :meth:`projservo_drake.projective.stereo.ProjectiveStereo.triangulate_linear`
 (paper [1]; notes section 1) with the identified, uncalibrated cameras: no
 Euclidean calibration is used.
 """
@@ -54,30 +54,25 @@ class ProjectiveReconstruction(LeafSystem):
 def reconstruct(stereo, obs, max_reprojection_px: float = MAX_REPROJECTION_PX) -> np.ndarray:
     """Packed points of a stereo observation (see ProjectiveReconstruction).
 
-    The same vector as ``pack_points(M, valid, t_capture)``, written in place.
-    Markers whose reprojection residual exceeds ``max_reprojection_px`` are
-    reported invalid (outlier rejection).
+    The same vector as ``pack_points(M, valid, t_capture)``, written in place. One linear
+    triangulation pass (:func:`projservo_drake.projective.stereo.triangulate_linear`); markers
+    whose reprojection residual exceeds ``max_reprojection_px`` are reported invalid (outlier
+    rejection).
     """
-    valid = obs.valid_both
     N = obs.n_markers
-    if valid.all():
-        M = stereo.triangulate(obs.m1, obs.m2)
-    else:
-        M = np.full((4, N), np.nan)
-        if valid.any():
-            M[:, valid] = stereo.triangulate(obs.m1[:, valid], obs.m2[:, valid])
-    valid = valid & np.isfinite(M).all(axis=0)
-    if valid.any() and np.isfinite(max_reprojection_px):
-        r1, r2 = stereo.project(M[:, valid])
-        d = np.maximum(np.hypot(*(r1 - obs.m1[:, valid])), np.hypot(*(r2 - obs.m2[:, valid])))
-        keep = valid.copy()
-        keep[valid] = d <= max_reprojection_px
-        valid = keep
-    out = np.empty(points_size(N))
-    Mt = out[: 4 * N].reshape(N, 4)  # marker-major
-    Mt[:] = M.T
-    if not valid.all():
-        Mt[~valid] = np.nan
-    out[4 * N : 5 * N] = valid
+    out = np.full(points_size(N), np.nan)
     out[5 * N] = obs.t_capture
+    m = np.concatenate((obs.m1, obs.m2))  # (4, N)
+    use = obs.valid_both & np.isfinite(m).all(axis=0)
+    k = np.flatnonzero(use)
+    valid = np.zeros(N, bool)
+    if k.shape[0]:
+        if k.shape[0] < N:
+            m = m[:, k]
+        M, residual = stereo.triangulate_linear(m[:2], m[2:])
+        keep = residual <= max_reprojection_px  # also drops non-finite points
+        k = k[keep]
+        out[: 4 * N].reshape(N, 4)[k] = M.T[keep]  # marker-major
+        valid[k] = True
+    out[4 * N : 5 * N] = valid
     return out

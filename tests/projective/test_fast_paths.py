@@ -85,6 +85,40 @@ def test_triangulation_fast_path_declines_what_it_cannot_solve(rig, monkeypatch)
     np.testing.assert_allclose(M, X / np.linalg.norm(X, axis=0), atol=1e-12)
 
 
+def test_linear_triangulation_is_as_accurate_as_the_reweighted_one(rig):
+    """The control loop's one-pass DLT (OpenCV) against the iterative linear triangulation:
+    the same oriented points to within the noise's own scale, the same accuracy against the
+    noise-free pixels, and a residual equal to the reprojection miss computed from scratch."""
+    world, st = rig
+    rng = np.random.default_rng(11)
+    err_lin, err_it = [], []
+    for q in configurations_around_home(world, 40, 0.4, rng):
+        t1, t2 = world.pixels(q)
+        m1, m2 = world.pixels_of(world.marker_points(q), 0.5, rng)
+        M, residual = st.triangulate_linear(m1, m2)
+        ref = st.triangulate(m1, m2)
+        assert np.all((st.P1[2] @ M) > 0)
+        np.testing.assert_allclose(np.linalg.norm(M, axis=0), 1.0, atol=1e-12)
+        r1, r2 = st.project(M)
+        miss = np.maximum(np.linalg.norm(r1 - m1, axis=0), np.linalg.norm(r2 - m2, axis=0))
+        np.testing.assert_allclose(residual, miss, rtol=1e-9, atol=1e-12)
+        for out, X in ((err_lin, M), (err_it, ref)):
+            x1, x2 = st.project(X)
+            out.append(np.r_[np.linalg.norm(x1 - t1, axis=0), np.linalg.norm(x2 - t2, axis=0)])
+        # Same points: their pixels differ by far less than the noise.
+        x1, x2 = st.project(M)
+        y1, y2 = st.project(ref)
+        assert np.abs(np.r_[x1 - y1, x2 - y2]).max() < 0.05
+    rms_lin, rms_it = (np.sqrt(np.mean(np.square(e))) for e in (err_lin, err_it))
+    assert rms_lin <= 1.02 * rms_it, (rms_lin, rms_it)
+    # Exact cameras and noise-free pixels: the exact points, zero residual.
+    sc = make_scene()
+    X = sc.points(world.q_home)
+    M, residual = stereo.triangulate_linear(sc.P1, sc.P2, *world.pixels(world.q_home))
+    np.testing.assert_allclose(M, X / np.linalg.norm(X, axis=0) * np.sign(sc.P1[2] @ X), atol=1e-9)
+    assert residual.max() < 1e-8
+
+
 def test_triangulation_cache_follows_new_cameras(rig):
     world, st = rig
     m1, m2 = world.pixels(world.q_home)
@@ -205,3 +239,40 @@ def test_visibility_thresholds_equal_the_numpy_formulas(scene):
         O = scene.O1
         assert translation_threshold(a, Ht, O) == pytest.approx(t0[0], rel=1e-12)
         assert hinge_thresholds(a, Hr, O) == pytest.approx((hm[0], hp[0]), rel=1e-12)
+
+
+def test_positive_angles_and_a_prepared_target_change_nothing_but_signs(scene):
+    """partition(..., positive_angles=True, target=face_side(...)) against the plain call:
+    |θ| and the mechanisms flipped with them, so that θ Ĥ (the motion) is the same."""
+    from projservo_drake.projective.partition import face_side
+
+    rng = np.random.default_rng(4)
+    q0 = scene.world.q_home
+    flipped = 0
+    for _ in range(30):
+        q = q0 + rng.normal(scale=0.3, size=6)
+        qs = q0 + rng.normal(scale=0.6, size=6)
+        ops = scene.ops(q)
+        ai = plane_at_infinity(ops)
+        A, As = scene.points(q), scene.points(qs)
+        kw = dict(face=FACE, ops_q=ops, P1=scene.P1, P2=scene.P2, a_inf=ai)
+        p = partition(A, As, **kw)
+        pp = partition(
+            A, As[:, ::-1] * 0.0, target=face_side(As, FACE, ai), positive_angles=True, **kw
+        )
+        assert p.ok and pp.ok
+        assert pp.theta_r >= 0.0 and pp.theta_p >= 0.0
+        for th, m in (("theta_r", "hinge"), ("theta_p", "planar")):
+            a, b = getattr(p, th), getattr(pp, th)
+            np.testing.assert_allclose(abs(a), b, atol=1e-12)
+            np.testing.assert_allclose(
+                a * getattr(p, m).H_hat, b * getattr(pp, m).H_hat, atol=1e-10
+            )
+            np.testing.assert_allclose(
+                a * getattr(p, m).q_hat, b * getattr(pp, m).q_hat, atol=1e-10
+            )
+            flipped += a < 0.0
+        np.testing.assert_allclose(pp.tau, p.tau, rtol=1e-12)
+        np.testing.assert_allclose(pp.translation.q_hat, p.translation.q_hat, atol=1e-12)
+        np.testing.assert_allclose(pp.target_plane, p.target_plane, atol=1e-12)
+    assert flipped > 0  # the sample exercised the flip
