@@ -17,6 +17,23 @@ directTWO fuses the two rotations (both about the centre) in closed form [31]-[3
 lie.fuse_rotations, ``θs`` in [0, 2π) (the branch above π when the product needs it), and
 represents ``Ĥs`` in the joint operators by least squares, ``Ĥs ≈ Σ_j q_hat_sj Ĥ_j|Q``.
 
+Visibility guard of directTWO (paper section 4.2 applied to the fused rotation): the fused
+rotation's axis is neither the hinge's nor the planar revolution's, so it can turn the face's back
+to a camera although start and goal are visible, which the partition's motions never do.
+:func:`guard_fused_rotation` decides, at each frame, from the thresholds of the fused rotation
+(visibility.fused_rotation_thresholds, with a margin) and of the partition (visibility_thresholds):
+
+- ``FUSED``: the fused rotation by θs clears the margin from the camera's present position and from
+  its position after the full translation: directTWO as in the paper.
+- otherwise the partition's motions, directTHREE on (τ, θr, θp) with the rotation gain for both
+  angles; the face plane then only translates and hinges (the planar revolution keeps it):
+  ``SPLIT`` when the hinge is visible from both positions and the translation with the present
+  orientation passes no τ0 (every simultaneous progress is then visible); else ``ROTATION_FIRST``
+  (translation held) when the hinge is visible here; else ``TRANSLATION_FIRST`` (hinge held) when
+  the translation is; else ``UNCERTIFIED`` (the split, no path certified).
+The decision has no memory: the law returns to ``FUSED`` as soon as the remaining fused rotation
+clears the margin again.
+
 Joint-speed limit: the whole ``q̇`` is scaled by one factor (its direction in joint space is
 kept), so that ``max_j |q̇_j| <= max_joint_speed``. No NaN ever leaves: a partition that is not ok
 or a non-finite result raises ControlError.
@@ -24,15 +41,43 @@ or a non-finite result raises ControlError.
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg.lapack import dgels as _dgels
 
 from projservo_drake.projective import lie
+from projservo_drake.projective.visibility import (
+    FusedRotationThresholds,
+    fused_rotation_thresholds,
+    visibility_thresholds,
+)
 
 # |R_jj| / max |R_jj| of the operators' QR below which they are treated as rank deficient.
 _QR_RANK_RTOL = 1e-8
+# Fraction of the present side |a @ O_k| that the fused rotation must keep (guard_fused_rotation).
+# The side is the visibility cosine times the camera's distance, so this is about a fraction of
+# the present cosine: a face seen at the sweeps' smallest start cosine, 0.2, must stay above ~0.04.
+FUSED_VISIBILITY_MARGIN = 0.2
+
+
+class FusedBranch(enum.IntEnum):
+    """Which motion directTWO's visibility guard chose (module docstring); logged as its value."""
+
+    FUSED = 0
+    SPLIT = 1
+    ROTATION_FIRST = 2
+    TRANSLATION_FIRST = 3
+    UNCERTIFIED = 4
+
+
+@dataclass(frozen=True)
+class FusedGuard:
+    """The guard's decision for one frame: the branch and the fused rotation's thresholds."""
+
+    branch: FusedBranch
+    fused: FusedRotationThresholds
 
 
 class ControlError(ValueError):
@@ -130,6 +175,43 @@ def fused_rotation(partition, ops_q: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return _operator_coordinates(ops_q, Hs), Hs, float(ts)
 
 
+def guard_fused_rotation(
+    partition,
+    Hs: np.ndarray,
+    theta_s: float,
+    optical_centres,
+    *,
+    thresholds=None,
+    margin: float = FUSED_VISIBILITY_MARGIN,
+) -> FusedGuard:
+    """directTWO's visibility guard (module docstring): which motion keeps the face visible.
+
+    partition: a Partition (status ok); Hs (4, 4), theta_s: its fused rotation
+    (:func:`fused_rotation`, or the operator ``Σ_j q_hat_sj Ĥ_j|Q`` the joints perform);
+    optical_centres: sequence of (4,) camera centres; thresholds: the
+    partition's VisibilityThresholds if already computed (visibility_thresholds otherwise);
+    margin: fraction of the present side ``|a @ O_k|`` the fused rotation must keep.
+    """
+    fused = fused_rotation_thresholds(partition, Hs, optical_centres, margin=margin)
+    if fused.clears(theta_s):
+        return FusedGuard(FusedBranch.FUSED, fused)
+    v = visibility_thresholds(partition, optical_centres) if thresholds is None else thresholds
+    tr, tau = partition.theta_r, partition.tau
+    hinge_here = v.theta0_minus < tr < v.theta0_plus
+    # tau0 is the first flip for any camera: below it, H_t(-τ) O_k is on the visible side.
+    translation = tau < v.tau0 or tau == 0.0
+    hinge_there = translation and v.theta0_minus_translated < tr < v.theta0_plus_translated
+    if hinge_here and hinge_there:
+        branch = FusedBranch.SPLIT
+    elif hinge_here:
+        branch = FusedBranch.ROTATION_FIRST
+    elif translation:
+        branch = FusedBranch.TRANSLATION_FIRST
+    else:
+        branch = FusedBranch.UNCERTIFIED
+    return FusedGuard(branch, fused)
+
+
 def _operator_coordinates(ops_q: np.ndarray, H: np.ndarray) -> np.ndarray:
     """q (n,) minimizing ``||Σ_j q_j Ĥ_j|Q - H||_F``: least squares on the (16, n) operators.
 
@@ -160,15 +242,32 @@ def direct_two(
     max_joint_speed: float | None = None,
     reference: Reference | None = None,
     fused: tuple | None = None,
+    branch: FusedBranch = FusedBranch.FUSED,
 ) -> np.ndarray:
     """directTWO [30]: ``q̇ = [q_hat_t q_hat_s] r`` with ``r = Λ e``, e = (τ, θs).
 
     partition: a Partition (status ok); gains: (2,) (λt, λs), 1/s; ops_q: (n, 4, 4) joint
     operators at Q (for q_hat_s). reference: optional, on e = (τ, θs). fused: optional
     ``(q_hat_s, θs)`` already computed by :func:`fused_rotation` for this partition.
+    branch: the visibility guard's choice (:func:`guard_fused_rotation`); any other than FUSED
+    is directTHREE [26] on e = (τ, θr, θp) with gains (λt, λs, λs), the held component's rate 0
+    (τ for ROTATION_FIRST, θr for TRANSLATION_FIRST), and then ``reference`` is on (τ, θr, θp).
     Returns q̇ (n,), rad/s.
     """
     _check(partition)
+    branch = FusedBranch(branch)
+    if branch != FusedBranch.FUSED:
+        g = np.asarray(gains, float)
+        if g.shape != (2,):
+            raise ControlError(f"2 gains expected, got shape {g.shape}")
+        lt, ls = float(g[0]), float(g[1])
+        r = _rates(partition.errors, np.array([lt, ls, ls]), reference)
+        if branch == FusedBranch.ROTATION_FIRST:
+            r[0] = 0.0
+        elif branch == FusedBranch.TRANSLATION_FIRST:
+            r[1] = 0.0
+        Q = np.array([partition.translation.q_hat, partition.hinge.q_hat, partition.planar.q_hat])
+        return _finish(r @ Q, max_joint_speed)
     if fused is None:
         qs, _, ts = fused_rotation(partition, ops_q)
     else:
@@ -180,11 +279,15 @@ def direct_two(
 
 
 __all__ = [
+    "FUSED_VISIBILITY_MARGIN",
     "ControlError",
+    "FusedBranch",
+    "FusedGuard",
     "Reference",
     "direct_three",
     "direct_two",
     "fused_rotation",
+    "guard_fused_rotation",
     "limit_joint_speed",
     "reference_along",
 ]

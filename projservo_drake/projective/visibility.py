@@ -10,6 +10,22 @@ changes visibility. With two cameras the most conservative thresholds count.
 
 The plane after a motion ``H`` is ``H^-T a``, and ``(H^-T a) @ O = a @ (H^-1 O)``: moving the face
 by ``H`` is moving the camera by ``H^-1``.
+
+The fused rotation of directTWO [30]-[32], ``exp(θ Ĥs)`` about the centre ``A_c``, is not one of
+the partition's motions: its axis is in general neither in the face plane (hinge) nor normal to it
+(planar), so the face plane does not sweep the pencil of the hinge and can turn its back to a
+camera although the start and the goal are both visible. Its side is the same closed form as the
+hinge's, ``a @ exp(-θ Ĥs) O = p0 + ps sin θ + pc cos θ`` (with Ĥs for Ĥr), but ``p0`` is not 0
+(for the hinge, whose axis lies in the face plane, it is, and a sinusoid positive at both ends of
+an arc shorter than π is positive all along: the hinge between two visible planes keeps the face
+visible; the fused rotation's side can dip below 0 between two positive ends).
+:func:`fused_rotation_threshold` gives the first angle where it comes down to a margin, and
+:func:`fused_rotation_thresholds` takes it from the camera's present position and from its position
+relative to the face after the full translation, ``H_t(-τ) O``. Along any simultaneous progress
+``(μt, θ)`` of the translation and the fused rotation, ``H_t(-μt τ) O = (1 - μt) O + μt H_t(-τ) O``
+(Ĥt nilpotent), so the side is the convex combination ``(1 - μt) side(θ, O) + μt side(θ, H_t(-τ)
+O)``: when both stay above the margin for θ in [0, θs], every such path keeps the face visible,
+whatever the profiles or gains.
 """
 
 from __future__ import annotations
@@ -70,7 +86,13 @@ def _mat_vec(H, x) -> list:
 
 def _vec_mat(x, H) -> list:
     x0, x1, x2, x3 = x
-    return [x0 * H[j] + x1 * H[4 + j] + x2 * H[8 + j] + x3 * H[12 + j] for j in range(4)]
+    h0, h1, h2, h3, h4, h5, h6, h7, h8, h9, h10, h11, h12, h13, h14, h15 = H
+    return [
+        x0 * h0 + x1 * h4 + x2 * h8 + x3 * h12,
+        x0 * h1 + x1 * h5 + x2 * h9 + x3 * h13,
+        x0 * h2 + x1 * h6 + x2 * h10 + x3 * h14,
+        x0 * h3 + x1 * h7 + x2 * h11 + x3 * h15,
+    ]
 
 
 def _sign(x: float) -> float:
@@ -101,6 +123,100 @@ def _hinge_thresholds(a, Hr, O) -> tuple[float, float]:
     two_pi = 2.0 * math.pi
     r1, r2 = (phi + dd) % two_pi, (phi - dd) % two_pi
     return max(r1, r2) - two_pi, min(r1, r2)
+
+
+def _rotation_threshold(aO, aHO, aH2O, sign: float, level: float) -> float:
+    # side(θ) - level = q0 + qs sin θ + qc cos θ = q0 + R cos(θ - φ), from a @ O, a @ Ĥ O,
+    # a @ Ĥ² O; side(0) = sign * a @ O.
+    q0 = sign * (aO + aH2O) - level
+    qs = -sign * aHO
+    qc = -sign * aH2O
+    if not q0 + qc > 0.0:  # at or below the level already (or not finite)
+        return 0.0
+    R = math.hypot(qs, qc)
+    if R == 0.0 or q0 > R:
+        return math.inf
+    phi = math.atan2(qs, qc)
+    dd = math.acos(max(-1.0, min(1.0, -q0 / R)))
+    two_pi = 2.0 * math.pi
+    # side(0) > level, so the first root after 0 is where the side comes down to the level.
+    return min((phi + dd) % two_pi, (phi - dd) % two_pi)
+
+
+def fused_rotation_threshold(
+    a: np.ndarray, Hs: np.ndarray, O: np.ndarray, reference_sign: float, level: float = 0.0
+) -> float:
+    """θs0: the first angle θ >= 0 where the face rotated by ``exp(θ Ĥs)`` comes down to ``level``.
+
+    The side of O (4,) from the rotated face ``exp(θ Ĥs)^-T a`` is
+    ``side(θ) = reference_sign * a @ exp(-θ Ĥs) O = reference_sign (p0 + ps sin θ + pc cos θ)``,
+    ``p0 = a @ (O + Ĥs² O)``, ``ps = -a @ Ĥs O``, ``pc = -a @ Ĥs² O`` (Ĥs (4, 4) a unit revolute
+    operator, [8]): the closed form of [19] with O (section 4.2, as :func:`hinge_thresholds`), for
+    the fused rotation [30]-[32]. reference_sign: the sign of ``a @ O_k`` where the face is seen
+    (the present frame), so that ``side > 0`` is visible; level: the margin, in the units of
+    ``a @ O``. Returns θs0 in [0, 2π), 0 if ``side(0) <= level``, inf if the side never comes down
+    to the level.
+    """
+    a = np.asarray(a, float).tolist()
+    H = np.asarray(Hs, float).ravel().tolist()
+    O = np.asarray(O, float).tolist()
+    aH = _vec_mat(a, H)
+    aH2 = _vec_mat(aH, H)
+    return _rotation_threshold(
+        _dot(a, O), _dot(aH, O), _dot(aH2, O), float(reference_sign), float(level)
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class FusedRotationThresholds:
+    """Visibility of the fused rotation ``exp(θ Ĥs)`` [30]-[32] (most conservative over cameras).
+
+    theta_s0: first θ >= 0 where the face, rotated about A_c at its present position, comes down to
+        the margin for some camera (inf if never, 0 if already below it).
+    theta_s0_translated: the same with the face at the end of the translation, ``H_t(-τ) O_k``.
+    levels: (k,) the margin per camera, ``margin * |a @ O_k|``.
+    """
+
+    theta_s0: float
+    theta_s0_translated: float
+    levels: tuple
+
+    def clears(self, theta_s: float) -> bool:
+        """True if the rotation by θs stays above the margin from both positions."""
+        return bool(theta_s < self.theta_s0 and theta_s < self.theta_s0_translated)
+
+
+def fused_rotation_thresholds(
+    partition, Hs: np.ndarray, optical_centres, *, margin: float = 0.0
+) -> FusedRotationThresholds:
+    """θs0 of the fused rotation Ĥs (4, 4) of a Partition, from ``O_k`` and ``H_t(-τ) O_k``.
+
+    margin: in [0, 1), the fraction of the present side ``|a @ O_k|`` that the side must keep
+    along the rotation (0: only the sign counts). Both thresholds clear θs: every simultaneous
+    progress of the translation and the fused rotation keeps the side above the margin (module
+    docstring). optical_centres: sequence of (4,).
+    """
+    a = partition.face_plane.tolist()
+    H = np.asarray(Hs, float).ravel().tolist()
+    Ht = partition.translation.H_hat.ravel().tolist()
+    tau = partition.tau
+    # The rows a, a Ĥs, a Ĥs², and the same times H_t(-τ) = I - τ Ĥt (the camera moved back by
+    # the translation): then every a @ Ĥs^k X is one dot product.
+    aH = _vec_mat(a, H)
+    rows = [a, aH, _vec_mat(aH, H)]
+    for r in rows[:3]:
+        y = _vec_mat(r, Ht)
+        rows.append([r[0] - tau * y[0], r[1] - tau * y[1], r[2] - tau * y[2], r[3] - tau * y[3]])
+    here, there, levels = [], [], []
+    for O in optical_centres:
+        O = np.asarray(O, float).tolist()
+        aO, aHO, aH2O, tO, tHO, tH2O = (_dot(r, O) for r in rows)
+        s = _sign(aO)
+        level = margin * abs(aO)
+        here.append(_rotation_threshold(aO, aHO, aH2O, s, level))
+        there.append(_rotation_threshold(tO, tHO, tH2O, s, level))
+        levels.append(level)
+    return FusedRotationThresholds(min(here), min(there), tuple(levels))
 
 
 @dataclass(frozen=True, slots=True)

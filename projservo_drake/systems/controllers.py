@@ -36,7 +36,7 @@ from projservo_drake.control.classical import (
     stacked_pinv_law,
 )
 from projservo_drake.control.direct import ControlError as DirectControlError
-from projservo_drake.control.direct import Reference, direct_three, direct_two
+from projservo_drake.control.direct import FusedBranch, Reference, direct_three, direct_two
 from projservo_drake.observations import StereoObservation, observation_size, unpack_observation
 from projservo_drake.status import ControlFault, ControllerStatus
 
@@ -459,7 +459,12 @@ class DirectThree(DirectLaw):
 class DirectTwo(DirectLaw):
     """directTWO [28]-[32]: the two rotations fused, e = (τ, θs).
 
-    Gains: ``translation``, ``rotation`` (1/s).
+    Gains: ``translation``, ``rotation`` (1/s). With ``trajectory.visibility_coupling``
+    the generator's visibility guard (``Guidance.guard``, control.direct) picks the
+    motion: the fused rotation while it keeps the face visible with a margin, else the
+    partition's translation, hinge and planar revolution (the rotation gain for both
+    angles). The branch is in the generator's logged ``guidance`` vector (slice
+    ``guard``), so the log shows what this law did at each frame.
     """
 
     name = "direct_two"
@@ -467,11 +472,20 @@ class DirectTwo(DirectLaw):
 
     def law(self, g):
         gains = [self.gains["translation"], self.gains["rotation"]]
+        branch = FusedBranch.FUSED if g.guard is None else g.guard.branch
         ref = None
         if g.reference is not None:
-            ref = Reference(g.reference.e_ref[[0, 3]], g.reference.de_ref[[0, 3]])
+            k = [0, 3] if branch == FusedBranch.FUSED else [0, 1, 2]
+            ref = Reference(g.reference.e_ref[k], g.reference.de_ref[k])
         # The generator has fused the rotations already.
-        return direct_two(g.partition, gains, g.ops_q, reference=ref, fused=(g.q_s, g.theta_s))
+        return direct_two(
+            g.partition,
+            gains,
+            g.ops_q,
+            reference=ref,
+            fused=(g.q_s, g.theta_s),
+            branch=branch,
+        )
 
 
 CONTROLLERS: dict[str, type] = {

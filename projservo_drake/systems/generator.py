@@ -15,11 +15,11 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from projservo_drake.control.direct import Reference, fused_rotation
+from projservo_drake.control.direct import Reference, fused_rotation, guard_fused_rotation
 from projservo_drake.observations import points_size, unpack_points
 from projservo_drake.projective import trajectory as traj
+from projservo_drake.projective.partition import face_side, plane_at_infinity
 from projservo_drake.projective.partition import partition as partition_task
-from projservo_drake.projective.partition import plane_at_infinity
 from projservo_drake.projective.visibility import visibility_thresholds
 from projservo_drake.status import ControllerStatus
 
@@ -46,6 +46,9 @@ class GuidanceLayout:
             ("de_ref", 4),  # their rates
             ("t_capture", 1),
             ("compute_us", 1),
+            # directTWO's visibility guard: FusedBranch code (-1: none), then the fused
+            # rotation's thresholds theta_s0 here and after the translation (inf clipped to 1e9)
+            ("guard", 3),
         ]
         self.slices, k = {}, 0
         for name, m in sizes:
@@ -61,7 +64,8 @@ class Guidance:
     status: ControllerStatus; partition: the Partition (None if not computed);
     ops_q: (n, 4, 4) operators at Q; q_s, theta_s: the fused rotation;
     reference: feed-forward Reference on (tau, theta_r, theta_p, theta_s) or
-    None; compute_us: wall time of the partition (µs).
+    None; compute_us: wall time of the partition (µs); guard: directTWO's
+    visibility guard (control.direct.FusedGuard), None when not computed.
     """
 
     status: ControllerStatus
@@ -72,23 +76,7 @@ class Guidance:
     thresholds: object = None
     reference: Reference = None
     compute_us: float = 0.0
-
-
-def canonical_signs(part):
-    """The same partition with θr, θp >= 0 (their operators' signs flipped to match).
-
-    A mechanism is a kernel vector, so its sign is arbitrary from frame to frame;
-    ``θ Ĥ`` is what is defined. Fixing the angles' signs makes the errors of
-    successive frames comparable, which the feed-forward reference needs.
-    """
-    changes = {}
-    for angle, mech in (("theta_r", "hinge"), ("theta_p", "planar")):
-        theta = getattr(part, angle)
-        if theta < 0:
-            m = getattr(part, mech)
-            changes[angle] = -theta
-            changes[mech] = replace(m, q_hat=-m.q_hat, H_hat=-m.H_hat)
-    return replace(part, **changes) if changes else part
+    guard: object = None
 
 
 class TrajectoryGenerator(LeafSystem):
@@ -118,6 +106,10 @@ class TrajectoryGenerator(LeafSystem):
         self._M_home = np.nan_to_num(model.M_home)
         self._centres = model.stereo.optical_centres()
         self._P1, self._P2 = model.stereo.P1, model.stereo.P2
+        self._P12 = np.concatenate((self._P1, self._P2))
+        self._gate = float(config.prediction_gate_px)
+        self._gate2 = self._gate**2
+        self._target_memo = {}
         self.layout = GuidanceLayout(self._n)
         size = points_size(self._N)
         self._pts = self.DeclareVectorInputPort("points", size)
@@ -143,6 +135,7 @@ class TrajectoryGenerator(LeafSystem):
         # reused from the cache instead of partitioning again for the logger.
         blank = np.zeros(self.layout.size)
         blank[self.layout.slices["status"]] = float(ControllerStatus.NO_OBSERVATION)
+        blank[self.layout.slices["guard"]] = -1.0
         self._snapshot = self.DeclareDiscreteState(blank)
         self.DeclareVectorOutputPort(
             "guidance",
@@ -166,27 +159,36 @@ class TrajectoryGenerator(LeafSystem):
 
     # -- the partition ------------------------------------------------------------------
     def compute(self, A, valid, A_target, valid_target, q) -> Guidance:
-        """The guidance for points A (4, N), target (4, N), joints q (n,)."""
+        """The guidance for points A (4, N), target (4, N), joints q (n,).
+
+        θr, θp come out >= 0 (their mechanisms' signs flipped to match): a mechanism is a
+        kernel vector, so its sign is arbitrary from frame to frame and ``θ Ĥ`` is what is
+        defined; fixed signs make the errors of successive frames comparable, which the
+        feed-forward reference needs.
+        """
         t0 = time.perf_counter()
         use = valid & valid_target
-        if not (np.all(np.isfinite(A[:, use])) and np.all(np.isfinite(q))):
+        if not (np.isfinite(A[:, use]).all() and np.isfinite(q).all()):
             return Guidance(ControllerStatus.NAN_INPUT)
         H_bar, ops_q = self._model.kinematics.forward_and_operators(q)
-        gate = self._cfg.prediction_gate_px
-        if gate > 0 and use.any():
+        k = np.flatnonzero(use)
+        if self._gate > 0.0 and k.shape[0]:
             # A wrong detection that happens to lie on its epipolar line passes the
             # reconstruction's test; the model's prediction at the measured joints
             # catches it (the gate allows for the motion during the latency).
-            k = np.flatnonzero(use)
-            seen = self._model.stereo.project(A[:, k])
-            pred = self._model.stereo.project(H_bar @ self._M_home[:, k])
-            miss = np.maximum(np.hypot(*(seen[0] - pred[0])), np.hypot(*(seen[1] - pred[1])))
-            use = use.copy()
-            use[k[miss > gate]] = False
+            x = (self._P12 @ np.concatenate((A[:, k], H_bar @ self._M_home[:, k]), axis=1)).reshape(
+                2, 3, 2, -1
+            )
+            e = x[:, :2, 0] / x[:, 2:, 0] - x[:, :2, 1] / x[:, 2:, 1]
+            miss = (e * e).sum(axis=1).max(axis=0)
+            if (miss > self._gate2).any():
+                use = use.copy()
+                use[k[miss > self._gate2]] = False
         face = np.flatnonzero(use & self._on_face)
         centre = self._cfg.centre_marker
-        if len(face) < 3 or (centre >= 0 and not use[centre]):
+        if face.shape[0] < 3 or (centre >= 0 and not use[centre]):
             return Guidance(ControllerStatus.MARKERS_MISSING)
+        centre = None if centre < 0 else centre
         part = partition_task(
             A,
             A_target,
@@ -194,10 +196,11 @@ class TrajectoryGenerator(LeafSystem):
             ops_q=ops_q,
             P1=self._P1,
             P2=self._P2,
-            centre=None if centre < 0 else centre,
+            centre=centre,
             a_inf=self._a_inf,
+            target=self._target_side(A_target, face, centre),
+            positive_angles=True,
         )
-        part = canonical_signs(part)
         status = _STATUS.get(part.status, ControllerStatus.INTERNAL_ERROR)
         if status != ControllerStatus.OK:
             return Guidance(status, part, ops_q, compute_us=(time.perf_counter() - t0) * 1e6)
@@ -206,6 +209,18 @@ class TrajectoryGenerator(LeafSystem):
         g = Guidance(status, part, ops_q, q_s, theta_s, thresholds)
         g.compute_us = (time.perf_counter() - t0) * 1e6
         return g
+
+    def _target_side(self, A_target, face, centre):
+        """face_side of the target, memoized on its content (a pure function's cache: the
+        target images are constant over a run, the face indices change only when a marker is
+        lost or found)."""
+        key = (A_target.tobytes(), face.tobytes(), centre)
+        side = self._target_memo.get(key)
+        if side is None:
+            if len(self._target_memo) > 64:
+                self._target_memo.clear()
+            side = self._target_memo[key] = face_side(A_target, face, self._a_inf, centre)
+        return side
 
     def _inputs(self, context):
         A, valid, _ = unpack_points(self._pts.Eval(context), self._N)
@@ -219,6 +234,14 @@ class TrajectoryGenerator(LeafSystem):
             value.set_value(Guidance(ControllerStatus.NO_OBSERVATION))
             return
         g = self.compute(A, valid, At, valid_t, q)
+        if g.status == ControllerStatus.OK and self._cfg.visibility_coupling:
+            # The feed-back counterpart of the trajectory's coupling: whether directTWO's fused
+            # rotation keeps the face visible, else which partitioned motion does. Ĥs as the
+            # joints perform it, Σ_j q_sj Ĥ_j|Q (the least-squares fit of the fused operator).
+            Hs = (g.q_s @ g.ops_q.reshape(self._n, 16)).reshape(4, 4)
+            g.guard = guard_fused_rotation(
+                g.partition, Hs, g.theta_s, self._centres, thresholds=g.thresholds
+            )
         latch = context.get_discrete_state(self._latch).get_value()
         if g.status == ControllerStatus.OK and latch[0] > 0.5 and self._cfg.feed_forward:
             e0 = latch[2:6]
@@ -249,6 +272,13 @@ class TrajectoryGenerator(LeafSystem):
         if g.reference is not None:
             y[L["e_ref"]] = g.reference.e_ref
             y[L["de_ref"]] = g.reference.de_ref
+        y[L["guard"]] = -1.0
+        if g.guard is not None:
+            f = g.guard.fused
+            y[L["guard"]] = [
+                float(g.guard.branch),
+                *np.clip([f.theta_s0, f.theta_s0_translated], -1e9, 1e9),
+            ]
         return y
 
     # -- the reference latch ------------------------------------------------------------
