@@ -38,6 +38,22 @@ def _median_us(f, calls: int) -> tuple[float, float]:
     return float(np.median(t) * 1e6), float(np.percentile(t, 90) * 1e6)
 
 
+def _python_calls(f) -> int:
+    """Python-level function calls made by one call of f (a profile hook counts them)."""
+    n = [0]
+
+    def hook(frame, event, arg):
+        if event == "call":
+            n[0] += 1
+
+    sys.setprofile(hook)
+    try:
+        f()
+    finally:
+        sys.setprofile(None)
+    return n[0] - 1
+
+
 def main() -> int:
     os.environ.setdefault("DRAKE_ALLOW_NETWORK", "meshcat")
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -49,6 +65,7 @@ def main() -> int:
     from projservo_drake.diagram import task_observations
     from projservo_drake.identify import projective_model_for
     from projservo_drake.observations import unpack_points
+    from projservo_drake.projective.partition import partition
     from projservo_drake.scenario import ControllerConfig, load_scenario
     from projservo_drake.systems.controllers import ControllerSetup, DirectTwo, StackedPinv
     from projservo_drake.systems.generator import TrajectoryGenerator
@@ -92,20 +109,37 @@ def main() -> int:
         ("direct_two", *_median_us(direct_two_step, args.calls)),
         ("stacked_pinv", *_median_us(stacked_pinv_step, args.calls)),
     ]
-    parts = {
-        "triangulation": lambda: reconstruct(model.stereo, obs),
-        "operators at Q": lambda: model.kinematics.operators_at(q),
-    }
     M, valid, _ = unpack_points(reconstruct(model.stereo, obs), N)
-    parts["partition + visibility + fusion"] = lambda: gen.compute(
-        M, valid, target[0], target[1], q
-    )
+    g = gen.compute(M, valid, target[0], target[1], q)
+    H_bar, ops_q = model.kinematics.forward_and_operators(q)
+    parts = {
+        "triangulation + outlier test": lambda: reconstruct(model.stereo, obs),
+        "forward kinematics + operators at Q": lambda: model.kinematics.forward_and_operators(q),
+        "generator (gate, partition, fusion, visibility)": lambda: gen.compute(
+            M, valid, target[0], target[1], q
+        ),
+        "  partition alone": lambda: partition(
+            M,
+            target[0],
+            face=np.flatnonzero(valid & world.tool.on_face),
+            ops_q=ops_q,
+            P1=model.stereo.P1,
+            P2=model.stereo.P2,
+            a_inf=gen._a_inf,
+        ),
+        "law (joint velocity) + speed limit": lambda: d2.limit_speed(d2.law(g)),
+    }
     for name, f in parts.items():
         rows.append((f"  {name}", *_median_us(f, args.calls)))
-    print(f"{'step':<36} {'median us':>10} {'p90 us':>10}")
-    print("-" * 58)
+    # The floor of this design: CPython + numpy pay a fixed cost per call, whatever the size.
+    a4 = np.random.default_rng(0).random((4, 4))
+    rows.append(("  (one 4x4 numpy matmul, for scale)", *_median_us(lambda: a4 @ a4, args.calls)))
+    calls = _python_calls(direct_two_step)
+    print(f"{'step':<52} {'median us':>10} {'p90 us':>10}")
+    print("-" * 74)
     for name, med, p90 in rows:
-        print(f"{name:<36} {med:>10.1f} {p90:>10.1f}")
+        print(f"{name:<52} {med:>10.1f} {p90:>10.1f}")
+    print(f"python function calls in one direct_two step: {calls}")
     print("target: direct_two <= 150 us median")
     print(f"load average (1, 5, 15 min): {os.getloadavg()}")
     if args.json:
