@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from projservo_drake.analysis.metrics import compute_metrics, empty_metrics
+from projservo_drake.analysis.metrics import compute_metrics, empty_metrics, guarded_frames
 from projservo_drake.scenario import Scenario, dump_scenario
 
 
@@ -136,6 +136,9 @@ def _collect(loop, context, scenario, wall, failed, out) -> dict:
     if loop.guidance_log is not None:
         glog = loop.guidance_log.FindLog(context)
         extra = {"guidance": glog.data(), "guidance_t": glog.sample_times()}
+        if scenario.controller.name == "direct_two":
+            row = loop.generator.layout.slices["guard"].start
+            metrics["guarded_frames"] = guarded_frames(glog.data()[row])
     if out is not None:
         np.savez_compressed(
             out / "log.npz",

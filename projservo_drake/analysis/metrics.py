@@ -28,6 +28,9 @@ METRIC_KEYS = (
     "wall_time_s",
     "realtime_factor",
     "controller_step_us_median",
+    # directTWO's visibility guard: frames the law left the fused rotation for the partition's
+    # motions (control.direct.FusedBranch > 0); null for the other laws.
+    "guarded_frames",
 )
 
 
@@ -55,6 +58,15 @@ def convergence_time(t, ok, hold_s: float):
         if ti - start >= hold_s - 1e-9:
             return float(start)
     return None
+
+
+def guarded_frames(branch_codes) -> int:
+    """Frames in which directTWO's guard chose another motion than the fused rotation.
+
+    branch_codes: the ``guard`` branch column of the generator's guidance log (FusedBranch
+    values; -1 where no guard was computed, 0 for the fused rotation).
+    """
+    return int(np.count_nonzero(np.asarray(branch_codes, float) > 0.5))
 
 
 def compute_metrics(

@@ -64,6 +64,8 @@ def summarize(rows: list[dict]) -> dict:
             "occluded_runs": occluded,
             "occlusion_rate": occluded / n if n else float("nan"),
             "nan_commands": sum(_int(r.get("nan_commands")) for r in rs),
+            # directTWO runs in which the visibility guard left the fused rotation.
+            "guarded_runs": sum(_int(r.get("guarded_frames")) > 0 for r in rs),
             "median_time_to_converge_s": float(np.median(t_conv)) if t_conv else float("nan"),
             "median_final_error_mm": float(np.median(err)) if err.size else float("nan"),
             "p95_final_error_mm": float(np.percentile(err, 95)) if err.size else float("nan"),
@@ -80,16 +82,17 @@ def _fmt(x, nd=2):
 def markdown_table(stats: dict) -> str:
     head = (
         "| law | runs | success | 95 % Wilson | not conv. | diverged | stopped unsafe | error "
-        "| occluded runs | NaN cmds | median t_conv (s) | median / p95 final error (mm) |"
+        "| occluded runs | NaN cmds | guarded runs | median t_conv (s) "
+        "| median / p95 final error (mm) |"
     )
-    lines = [head, "|" + " --- |" * 12]
+    lines = [head, "|" + " --- |" * 13]
     for law, s in stats.items():
         lines.append(
             f"| {law} | {s['n']} | {100 * s['success_rate']:.1f} % | "
             f"[{100 * s['wilson_low']:.1f}, {100 * s['wilson_high']:.1f}] % | "
             f"{s['not_converged']} | {s['diverged']} | {s['stopped_unsafe']} | {s['error']} | "
             f"{s['occluded_runs']} ({100 * s['occlusion_rate']:.1f} %) | {s['nan_commands']} | "
-            f"{_fmt(s['median_time_to_converge_s'])} | "
+            f"{s['guarded_runs']} | {_fmt(s['median_time_to_converge_s'])} | "
             f"{_fmt(s['median_final_error_mm'])} / {_fmt(s['p95_final_error_mm'])} |"
         )
     return "\n".join(lines)

@@ -50,6 +50,8 @@ def test_direct_two_succeeds_on_random_tasks_without_occlusion(small_sweep):
     assert converged >= 9, [(r["task_id"], r["status"]) for r in rows]
     assert all(int(r["occluded_frames"]) == 0 for r in rows)
     assert all(int(r["nan_commands"]) == 0 for r in rows)
+    # The visibility guard's frames are counted for directTWO (an integer, usually 0).
+    assert all(int(r["guarded_frames"]) >= 0 for r in rows)
     # One model, identified by the sweep, served every run from the cache.
     assert {r["projective_model_source"] for r in rows} == {"cache"}
     assert stats["direct_two"]["n"] == 10 and stats["direct_two"]["converged"] == converged
@@ -61,6 +63,79 @@ def test_direct_two_succeeds_on_random_tasks_without_occlusion(small_sweep):
     assert "| direct_two | 10 |" in summary
     for png in ("success_rate", "success_vs_angle", "final_error", "occlusion"):
         assert (out / f"{png}.png").stat().st_size > 1000
+
+
+OTHER_LAWS = [
+    "direct_three",
+    "stacked_pinv",
+    "blockwise_pinv",
+    "stacked_pinv_calibrated",
+    "mono_ibvs",
+    "euclidean_points",
+    "pbvs",
+]
+
+
+def test_every_law_beside_direct_two_on_the_same_tasks(small_sweep, tmp_path):
+    """The regression table in small: the other laws on the first 3 tasks of the sweep above.
+
+    The full figures (200 tasks) are in the issue's closing note; here every law must run to a
+    finished state, never emit NaN, and directTHREE, the paper's other law, must converge
+    without occlusion as directTWO does.
+    """
+    req = SweepRequest(
+        scenario=SCENARIO,
+        family="random",
+        n=3,
+        controllers=OTHER_LAWS,
+        out=str(tmp_path),
+        workers=2,
+        overrides=[*NOISE, "duration_s=16"],
+        progress=False,
+    )
+    stats = run_sweep(req)
+    rows = read_rows(tmp_path / "runs.csv")
+    assert len(rows) == 3 * len(OTHER_LAWS)
+    assert [r["task_id"] for r in rows if r["law"] == "pbvs"] == [
+        r["task_id"] for r in read_rows(small_sweep[2] / "runs.csv")[:3]
+    ]
+    assert all(r["status"] in ("converged", "not_converged", "stopped_unsafe") for r in rows), [
+        (r["law"], r["status"], r["error"]) for r in rows
+    ]
+    assert all(int(r["nan_commands"]) == 0 for r in rows)
+    assert all(r["guarded_frames"] == "" for r in rows)  # directTWO's guard only
+    three = [r for r in rows if r["law"] == "direct_three"]
+    assert all(r["status"] == "converged" for r in three), [r["status"] for r in three]
+    assert all(int(r["occluded_frames"]) == 0 for r in three)
+    summary = (tmp_path / "summary.md").read_text()
+    for law in OTHER_LAWS:
+        assert f"| {law} | 3 |" in summary
+        assert stats[law]["n"] == 3
+
+
+def test_the_task_whose_fused_rotation_turned_the_face_away_is_guarded(tmp_path):
+    """random-s0-0128: a face barely visible at the start, which the fused rotation turned
+    away from a camera (486 occluded frames, then stopped_unsafe, before the guard). The guard
+    leaves the fused rotation for a few frames; the run converges with the face seen all along."""
+    from projservo_drake.sweep.runner import make_jobs, prepare
+    from projservo_drake.sweep.tasks import TaskSampler
+
+    req = SweepRequest(
+        scenario=SCENARIO,
+        family="random",
+        n=1,
+        controllers=["direct_two"],
+        out=str(tmp_path),
+        overrides=NOISE,
+        progress=False,
+    )
+    scenario, base, _ = prepare(req)
+    task = TaskSampler(scenario).task("random", 128, 0)
+    ((job, _, _),) = make_jobs(req, base, [task], tmp_path)
+    row = run_job(job)
+    assert row["status"] == "converged", row
+    assert row["occluded_frames"] == 0 and row["nan_commands"] == 0
+    assert row["guarded_frames"] > 0
 
 
 def test_resume_skips_finished_runs_and_extends(small_sweep):
