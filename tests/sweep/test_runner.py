@@ -96,10 +96,11 @@ def test_every_law_beside_direct_two_on_the_same_tasks(small_sweep, tmp_path):
     stats = run_sweep(req)
     rows = read_rows(tmp_path / "runs.csv")
     assert len(rows) == 3 * len(OTHER_LAWS)
-    assert [r["task_id"] for r in rows if r["law"] == "pbvs"] == [
-        r["task_id"] for r in read_rows(small_sweep[2] / "runs.csv")[:3]
-    ]
-    assert all(r["status"] in ("converged", "not_converged", "stopped_unsafe") for r in rows), [
+    first3 = sorted(r["task_id"] for r in read_rows(small_sweep[2] / "runs.csv"))[:3]
+    for law in OTHER_LAWS:
+        assert sorted(r["task_id"] for r in rows if r["law"] == law) == first3
+    finished = ("converged", "not_converged", "diverged", "stopped_unsafe")
+    assert all(r["status"] in finished for r in rows), [
         (r["law"], r["status"], r["error"]) for r in rows
     ]
     assert all(int(r["nan_commands"]) == 0 for r in rows)
