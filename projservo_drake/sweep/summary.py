@@ -65,7 +65,11 @@ def summarize(rows: list[dict]) -> dict:
             "occlusion_rate": occluded / n if n else float("nan"),
             "nan_commands": sum(_int(r.get("nan_commands")) for r in rs),
             # directTWO runs in which the visibility guard left the fused rotation.
-            "guarded_runs": sum(_int(r.get("guarded_frames")) > 0 for r in rs),
+            "guarded_runs": (
+                sum(_int(r.get("guarded_frames")) > 0 for r in rs)
+                if any(r.get("guarded_frames") not in (None, "") for r in rs)
+                else float("nan")
+            ),
             "median_time_to_converge_s": float(np.median(t_conv)) if t_conv else float("nan"),
             "median_final_error_mm": float(np.median(err)) if err.size else float("nan"),
             "p95_final_error_mm": float(np.percentile(err, 95)) if err.size else float("nan"),
@@ -92,7 +96,7 @@ def markdown_table(stats: dict) -> str:
             f"[{100 * s['wilson_low']:.1f}, {100 * s['wilson_high']:.1f}] % | "
             f"{s['not_converged']} | {s['diverged']} | {s['stopped_unsafe']} | {s['error']} | "
             f"{s['occluded_runs']} ({100 * s['occlusion_rate']:.1f} %) | {s['nan_commands']} | "
-            f"{s['guarded_runs']} | {_fmt(s['median_time_to_converge_s'])} | "
+            f"{_fmt(s['guarded_runs'])} | {_fmt(s['median_time_to_converge_s'])} | "
             f"{_fmt(s['median_final_error_mm'])} / {_fmt(s['p95_final_error_mm'])} |"
         )
     return "\n".join(lines)
