@@ -3,9 +3,10 @@
 On the roll180 benchmark's first frame (identified model, 0.5 px noise):
 
 - ``direct_two``: triangulation of the markers, operators at the measured
-  joints (generalized kinematics), partition with visibility thresholds,
-  fusion of the rotations, joint velocity — exactly what the DirectTwo block
-  and its TrajectoryGenerator do at one update;
+  joints (generalized kinematics), the prediction gate, partition with
+  visibility thresholds, fusion of the rotations, the fused rotation's
+  visibility guard, joint velocity — exactly what the DirectTwo block and its
+  TrajectoryGenerator do at one update;
 - ``stacked_pinv``: image Jacobians of both cameras from the projective model
   and the pseudo-inverse law.
 
@@ -97,7 +98,7 @@ def main() -> int:
 
     def direct_two_step():
         M, valid, _ = unpack_points(reconstruct(model.stereo, obs), N)
-        g = gen.compute(M, valid, target[0], target[1], q)
+        g = gen.add_guard(gen.compute(M, valid, target[0], target[1], q))
         return d2.limit_speed(d2.law(g))
 
     def stacked_pinv_step():
@@ -110,7 +111,7 @@ def main() -> int:
         ("stacked_pinv", *_median_us(stacked_pinv_step, args.calls)),
     ]
     M, valid, _ = unpack_points(reconstruct(model.stereo, obs), N)
-    g = gen.compute(M, valid, target[0], target[1], q)
+    g = gen.add_guard(gen.compute(M, valid, target[0], target[1], q))
     H_bar, ops_q = model.kinematics.forward_and_operators(q)
     parts = {
         "triangulation + outlier test": lambda: reconstruct(model.stereo, obs),
@@ -127,6 +128,7 @@ def main() -> int:
             P2=model.stereo.P2,
             a_inf=gen._a_inf,
         ),
+        "directTWO's visibility guard": lambda: gen.add_guard(g),
         "law (joint velocity) + speed limit": lambda: d2.limit_speed(d2.law(g)),
     }
     for name, f in parts.items():

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import yaml
 
+from projservo_drake.control.direct import FUSED_VISIBILITY_MARGIN
 from projservo_drake.errors import ScenarioError
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
@@ -129,6 +130,9 @@ class TrajectoryConfig:
     # Markers whose detections miss the model's prediction at the measured joints
     # by more than this (px) are left out of the partition (outliers); 0: off.
     prediction_gate_px: float = 25.0
+    # directTWO's visibility guard (with visibility_coupling): the fraction of the face's
+    # present side of each camera that the fused rotation must keep, in [0, 1).
+    fused_visibility_margin: float = FUSED_VISIBILITY_MARGIN
 
 
 @dataclass
@@ -424,6 +428,11 @@ def validate(s: Scenario) -> None:
     _check(tr.order in orders, "trajectory.order", f"one of {', '.join(orders)}")
     _check(_finite(tr.t_star_s) and tr.t_star_s > 0, "trajectory.t_star_s", "must be > 0")
     _check(tr.prediction_gate_px >= 0, "trajectory.prediction_gate_px", "must be >= 0")
+    _check(
+        0.0 <= tr.fused_visibility_margin < 1.0,
+        "trajectory.fused_visibility_margin",
+        "must be in [0, 1)",
+    )
     _check(
         -1 <= tr.centre_marker < s.models.face_markers,
         "trajectory.centre_marker",

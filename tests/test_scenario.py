@@ -78,3 +78,13 @@ def test_malformed_yaml_file(tmp_path, capsys):
     bad.write_text("sensor: [unclosed\n")
     assert main(["run", str(bad)]) == 2
     assert "not valid YAML" in capsys.readouterr().err
+
+
+def test_fused_visibility_margin_must_be_a_fraction():
+    s = load_scenario("diagrams/roll180.yaml", overrides=["trajectory.fused_visibility_margin=0.5"])
+    assert s.trajectory.fused_visibility_margin == 0.5
+    for bad in ("1.0", "-0.1"):
+        with pytest.raises(ScenarioError, match="trajectory.fused_visibility_margin"):
+            load_scenario(
+                "diagrams/roll180.yaml", overrides=[f"trajectory.fused_visibility_margin={bad}"]
+            )

@@ -210,6 +210,25 @@ class TrajectoryGenerator(LeafSystem):
         g.compute_us = (time.perf_counter() - t0) * 1e6
         return g
 
+    def add_guard(self, g: Guidance) -> Guidance:
+        """Sets ``g.guard``, directTWO's visibility guard, when the coupling is on (in place).
+
+        The feed-back counterpart of the trajectory's coupling: whether directTWO's fused
+        rotation keeps the face visible, else which partitioned motion does. Ĥs as the
+        joints perform it, Σ_j q_sj Ĥ_j|Q (the least-squares fit of the fused operator).
+        """
+        if g.status == ControllerStatus.OK and self._cfg.visibility_coupling:
+            Hs = (g.q_s @ g.ops_q.reshape(self._n, 16)).reshape(4, 4)
+            g.guard = guard_fused_rotation(
+                g.partition,
+                Hs,
+                g.theta_s,
+                self._centres,
+                thresholds=g.thresholds,
+                margin=self._cfg.fused_visibility_margin,
+            )
+        return g
+
     def _target_side(self, A_target, face, centre):
         """face_side of the target, memoized on its content (a pure function's cache: the
         target images are constant over a run, the face indices change only when a marker is
@@ -234,14 +253,7 @@ class TrajectoryGenerator(LeafSystem):
             value.set_value(Guidance(ControllerStatus.NO_OBSERVATION))
             return
         g = self.compute(A, valid, At, valid_t, q)
-        if g.status == ControllerStatus.OK and self._cfg.visibility_coupling:
-            # The feed-back counterpart of the trajectory's coupling: whether directTWO's fused
-            # rotation keeps the face visible, else which partitioned motion does. Ĥs as the
-            # joints perform it, Σ_j q_sj Ĥ_j|Q (the least-squares fit of the fused operator).
-            Hs = (g.q_s @ g.ops_q.reshape(self._n, 16)).reshape(4, 4)
-            g.guard = guard_fused_rotation(
-                g.partition, Hs, g.theta_s, self._centres, thresholds=g.thresholds
-            )
+        self.add_guard(g)
         latch = context.get_discrete_state(self._latch).get_value()
         if g.status == ControllerStatus.OK and latch[0] > 0.5 and self._cfg.feed_forward:
             e0 = latch[2:6]

@@ -83,3 +83,28 @@ def test_direct_two_follows_the_guards_branch(bench):  # noqa: F811
     _, three, _ = _step(d3, obs, goal, q0, g)
     np.testing.assert_allclose(split, three, atol=1e-12)
     assert not np.allclose(split, plain, atol=1e-3 * np.linalg.norm(plain))
+
+
+def test_the_scenarios_margin_reaches_the_guard(bench):  # noqa: F811
+    s, model, obs_at, setup, _ = bench
+    q0 = np.radians(s.task.start_q_deg)
+    obs, goal = obs_at(q0), obs_at(q0 + np.radians([0, 0, 0, 30, -20, 45]))
+    guards = {}
+    for margin in (0.2, 0.6):
+        gen = TrajectoryGenerator(
+            model=model,
+            on_face=setup.on_face,
+            config=replace(s.trajectory, fused_visibility_margin=margin),
+            rate_hz=25,
+            offset_s=0,
+        )
+        g, _ = _generator_step(gen, model, obs, goal, q0)
+        n = g.q_s.shape[0]
+        Hs = (g.q_s @ g.ops_q.reshape(n, 16)).reshape(4, 4)
+        centres = model.stereo.optical_centres()
+        expect = guard_fused_rotation(
+            g.partition, Hs, g.theta_s, centres, thresholds=g.thresholds, margin=margin
+        )
+        assert g.guard == expect
+        guards[margin] = g.guard.fused
+    assert guards[0.2] != guards[0.6]  # the margin moves the thresholds
