@@ -12,18 +12,8 @@ from projservo_drake.control.direct import (
     limit_joint_speed,
     reference_along,
 )
-from projservo_drake.projective.kinematics import ProjectiveKinematics
-from projservo_drake.projective.partition import partition, plane_at_infinity
-from tests.projective.test_partition import FACE, make_scene, rigid
-
-
-@pytest.fixture(scope="module")
-def setup():
-    scene = make_scene()
-    q0 = scene.world.q_home
-    kin = ProjectiveKinematics(H_hat=scene.ops(q0), q_home=q0)
-    A_home = scene.points(q0)
-    return scene, kin, A_home, plane_at_infinity(scene.ops(q0))
+from projservo_drake.projective.partition import partition
+from tests.projective.test_partition import FACE, rigid
 
 
 def _partition(setup, q, A_target):

@@ -15,11 +15,10 @@ from projservo_drake.control.direct import (
     fused_rotation,
     guard_fused_rotation,
 )
-from projservo_drake.projective.kinematics import ProjectiveKinematics
-from projservo_drake.projective.partition import partition, plane_at_infinity
 from projservo_drake.projective.visibility import visibility_thresholds
+from tests.control.test_direct import _partition as _direct_partition
 from tests.projective import synthetic as syn
-from tests.projective.test_partition import FACE, make_scene, rigid
+from tests.projective.test_partition import FACE, rigid
 from tests.projective.test_visibility_fused import (
     GRAZING_ANGLE_DEG,
     GRAZING_AXIS,
@@ -28,18 +27,8 @@ from tests.projective.test_visibility_fused import (
 )
 
 
-@pytest.fixture(scope="module")
-def setup():
-    scene = make_scene()
-    q0 = scene.world.q_home
-    kin = ProjectiveKinematics(H_hat=scene.ops(q0), q_home=q0)
-    return scene, kin, scene.points(q0), plane_at_infinity(scene.ops(q0))
-
-
 def _partition(setup, q, A_target):
-    scene, kin, A_home, ai = setup
-    H, ops = kin.forward_and_operators(q)
-    p = partition(H @ A_home, A_target, face=FACE, ops_q=ops, P1=scene.P1, P2=scene.P2, a_inf=ai)
+    p, ops = _direct_partition(setup, q, A_target)
     assert p.ok
     return p, ops
 

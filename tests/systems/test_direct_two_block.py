@@ -30,16 +30,21 @@ def _generator_step(gen, model, obs, goal, q):
     return g, gen.GetOutputPort("guidance").Eval(ctx)
 
 
-@pytest.mark.parametrize("coupling", [True, False])
-def test_the_generator_logs_the_guard_the_law_reads(bench, coupling):  # noqa: F811
-    s, model, obs_at, setup, _ = bench
-    gen = TrajectoryGenerator(
+def _generator(s, model, setup, **trajectory):
+    """A TrajectoryGenerator at the sensor rate with the scenario's trajectory config changed."""
+    return TrajectoryGenerator(
         model=model,
         on_face=setup.on_face,
-        config=replace(s.trajectory, visibility_coupling=coupling),
+        config=replace(s.trajectory, **trajectory),
         rate_hz=25,
         offset_s=0,
     )
+
+
+@pytest.mark.parametrize("coupling", [True, False])
+def test_the_generator_logs_the_guard_the_law_reads(bench, coupling):  # noqa: F811
+    s, model, obs_at, setup, _ = bench
+    gen = _generator(s, model, setup, visibility_coupling=coupling)
     blank = gen.CreateDefaultContext()
     assert gen.GetOutputPort("guidance").Eval(blank)[gen.layout.slices["guard"]][0] == -1.0
     q0 = np.radians(s.task.start_q_deg)
@@ -91,13 +96,7 @@ def test_the_scenarios_margin_reaches_the_guard(bench):  # noqa: F811
     obs, goal = obs_at(q0), obs_at(q0 + np.radians([0, 0, 0, 30, -20, 45]))
     guards = {}
     for margin in (0.2, 0.6):
-        gen = TrajectoryGenerator(
-            model=model,
-            on_face=setup.on_face,
-            config=replace(s.trajectory, fused_visibility_margin=margin),
-            rate_hz=25,
-            offset_s=0,
-        )
+        gen = _generator(s, model, setup, fused_visibility_margin=margin)
         g, _ = _generator_step(gen, model, obs, goal, q0)
         n = g.q_s.shape[0]
         Hs = (g.q_s @ g.ops_q.reshape(n, 16)).reshape(4, 4)
