@@ -318,7 +318,7 @@ def _pixel_gap2(Pl, x, y) -> float:
 
 
 _KINDS = (TRANSLATION, REVOLUTION, PLANAR_REVOLUTION)
-_SUBSCRIPTS_PLANES = "jki,lki->ijl"  # Grams of plane rows (n, 4, 3) per primitive: (3, n, n)
+_GRAMS_PER_PRIMITIVE = "jki,lki->ijl"  # rows (n, 4, k) of k primitives -> their Grams (k, n, n)
 
 
 class FaceSide:
@@ -437,8 +437,8 @@ def partition(
     opsd = ops_q * d[:, None, None]
     Yl = opsd.transpose(0, 2, 1) @ np.array((a, p1, p2)).T  # (n, 4, 3)
     Yp = opsd @ np.array((A_c, X2)).T  # (n, 4, 2)
-    Gl = np.einsum(_SUBSCRIPTS_PLANES, Yl, Yl)
-    Gp = np.einsum(_SUBSCRIPTS_PLANES, Yp, Yp)
+    Gl = np.einsum(_GRAMS_PER_PRIMITIVE, Yl, Yl)
+    Gp = np.einsum(_GRAMS_PER_PRIMITIVE, Yp, Yp)
     eig = (_dsyev(Gl[1] + Gl[2]), _dsyev(Gp[0] + Gp[1]), _dsyev(Gl[0] + Gp[0]))
     V0 = np.array((eig[0][1][:, 0], eig[1][1][:, 0], eig[2][1][:, 0]))  # (3, n): kernels of J D
     Hf = V0 @ opsd.reshape(n, 16)  # Σ_j (D v)_j Ĥ_j|Q per mechanism
