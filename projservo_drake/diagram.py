@@ -112,15 +112,9 @@ def rendered_goal_images(scenario: Scenario, q_goal) -> np.ndarray:
     The same cameras, engine and detector as the loop's, so the target and the
     current observations carry the same detection bias.
     """
-    from projservo_drake.systems.rendered import OfflineStereoRenderer, marker_palette
-    from projservo_drake.vision.detector import detect_markers
+    from projservo_drake.systems.rendered import OfflineStereoRenderer
 
-    renderer = OfflineStereoRenderer(scenario)
-    palette = marker_palette(renderer.world)
-    (rgba1, _), (rgba2, _) = renderer.render(q_goal, depth=False)
-    uv1, v1 = detect_markers(rgba1, palette)
-    uv2, v2 = detect_markers(rgba2, palette)
-    return pack_observation(uv1, uv2, v1, v2, 0.0)
+    return OfflineStereoRenderer(scenario).observe(q_goal)
 
 
 def add_velocity_interface(builder, world: World, scenario: Scenario, command_port):

@@ -140,13 +140,27 @@ def collect_trials(scenario: Scenario, *, progress: bool = False):
     N = world.tool.n_markers
     obs_t = olog.sample_times()
     obs_data = olog.data()
+    renderer = None
+    if scenario.sensor.kind == "rendered":
+        # The rendered sensor's own images and detector at each capture (the arm holds
+        # still there), so that the model carries the same detection bias as the loop.
+        from projservo_drake.systems.rendered import OfflineStereoRenderer
+
+        renderer = OfflineStereoRenderer(scenario, bumped=False)
     home, trials = None, []
-    for tc, j, _ in captures:
+    loop = captures
+    if renderer is not None and progress:
+        from tqdm import tqdm
+
+        loop = tqdm(captures, desc="rendered trials", unit="pose")
+    for tc, j, _ in loop:
         # The newest frame captured at or before the end of the hold.
         k = int(np.searchsorted(obs_t, tc + 1e-9)) - 1
         o = unpack_observation(obs_data[:, k], N)
         kq = int(np.argmin(np.abs(qlog.sample_times() - o.t_capture)))
         q_meas = qlog.data()[:n, kq]
+        if renderer is not None:
+            o = unpack_observation(renderer.observe(q_meas), N)
         if j is None:
             home = HomeObservation(o.m1, o.m2, o.valid1, o.valid2)
         else:
@@ -178,6 +192,11 @@ def cache_key(scenario: Scenario) -> str:
         "plant_step_s": scenario.plant_step_s,
         "version": 1,
     }
+    if scenario.sensor.kind != "ideal":
+        # Trials observed by the rendered cameras and detector (the ideal sensor's noise
+        # is then not used).
+        data["sensor_kind"] = scenario.sensor.kind
+        del data["noise_px"]
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:20]
 
 

@@ -355,13 +355,16 @@ class OfflineStereoRenderer:
     ``(rgba (H, W, 4) uint8, depth (H, W) float m)``.
     """
 
-    def __init__(self, scenario):
+    def __init__(self, scenario, *, bumped: bool = True):
         from pydrake.systems.framework import DiagramBuilder
 
         from projservo_drake.world import build_world
 
         builder = DiagramBuilder()
-        self.world = build_world(builder, scenario)
+        # bumped: the cameras with faults' rig bump (the task's world); False: the rig as
+        # it was at identification time.
+        self.world = build_world(builder, scenario, bumped=bumped)
+        self._palette = None
         add_renderer(self.world.scene_graph)
         self._diagram = builder.Build()
         self._context = self._diagram.CreateDefaultContext()
@@ -391,6 +394,16 @@ class OfflineStereoRenderer:
             d = _depth_array(query.RenderDepthImage(depth_cam, frame, X_WC)) if depth else None
             out.append((rgba, d))
         return out
+
+    def observe(self, q) -> np.ndarray:
+        """(6 N + 1,) observation (t_capture 0) at joint positions ``q``: both images rendered
+        and the markers detected as the loop's :class:`MarkerDetector` does."""
+        if self._palette is None:
+            self._palette = marker_palette(self.world)
+        (rgba1, _), (rgba2, _) = self.render(q, depth=False)
+        uv1, v1 = detect_markers(rgba1, self._palette)
+        uv2, v2 = detect_markers(rgba2, self._palette)
+        return pack_observation(uv1, uv2, v1, v2, 0.0)
 
     def render_depth(self, q):
         """Per camera, the (H, W) z-depth image (m) at joint positions ``q``."""

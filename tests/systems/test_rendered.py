@@ -197,3 +197,23 @@ def test_rendered_scenario_is_roll180_with_the_rendered_sensor():
     rendered_s.sensor.kind = ideal.sensor.kind
     rendered_s.name = ideal.name
     assert rendered_s == ideal
+
+
+def test_identification_of_a_rendered_scenario_sees_the_rendered_images(tmp_path, monkeypatch):
+    """The trial motions of a rendered scenario are observed by its cameras and detector (the
+    model then carries the loop's detection bias), not by the ideal projection; the two kinds
+    of scenario have their own cached models."""
+    from projservo_drake.identify import cache_key, collect_trials
+
+    monkeypatch.setenv("PROJSERVO_CACHE", str(tmp_path))
+    s = load_scenario(RENDERED)
+    home, trials, q_home = collect_trials(s)
+    seen = unpack_observation(OfflineStereoRenderer(s, bumped=False).observe(q_home), 8)
+    np.testing.assert_allclose(home.m1, seen.m1, atol=0.02)
+    np.testing.assert_allclose(home.m2, seen.m2, atol=0.02)
+    ideal = load_scenario(RENDERED, overrides=["sensor.kind=ideal", "identification.noise_px=0"])
+    ideal_home, ideal_trials, _ = collect_trials(ideal)
+    bias = np.abs(np.concatenate((home.m1 - ideal_home.m1, home.m2 - ideal_home.m2)))
+    assert 0.02 < np.nanmean(bias) < 0.5  # the detector's own bias, a fraction of a pixel
+    assert len(trials) == len(ideal_trials)
+    assert cache_key(s) != cache_key(ideal)
