@@ -58,6 +58,9 @@ import numpy as np
 from scipy.linalg.lapack import dsyev as _dsyev
 
 from projservo_drake.projective import mechanisms as mech
+from projservo_drake.projective._floats import dot as _dot
+from projservo_drake.projective._floats import mat_vec as _mat_vec
+from projservo_drake.projective._floats import vec_mat as _vec_mat
 from projservo_drake.projective.mechanisms import (
     NOT_REACHABLE,
     OK,
@@ -122,23 +125,7 @@ def gcross(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
     ``w @ M = det[x y z M]``, so ``w`` is orthogonal to x, y, z, and it transforms as ``H^-T``
     under ``det H = 1`` (orientation kept). Also: the point common to three planes.
     """
-    x0, x1, x2, x3 = x.tolist()
-    y0, y1, y2, y3 = y.tolist()
-    z0, z1, z2, z3 = z.tolist()
-    m01 = y0 * z1 - y1 * z0
-    m02 = y0 * z2 - y2 * z0
-    m03 = y0 * z3 - y3 * z0
-    m12 = y1 * z2 - y2 * z1
-    m13 = y1 * z3 - y3 * z1
-    m23 = y2 * z3 - y3 * z2
-    return np.array(
-        [
-            -(x1 * m23 - x2 * m13 + x3 * m12),
-            x0 * m23 - x2 * m03 + x3 * m02,
-            -(x0 * m13 - x1 * m03 + x3 * m01),
-            x0 * m12 - x1 * m02 + x2 * m01,
-        ]
-    )
+    return np.array(_gcross_l(x.tolist(), y.tolist(), z.tolist()))
 
 
 def _wrap(theta: float) -> float:
@@ -270,28 +257,12 @@ def _gcross_l(x, y, z) -> list:
     ]
 
 
-def _dot(x, y) -> float:
-    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2] + x[3] * y[3]
-
-
 def _scaled(x, k: float) -> list:
     return [x[0] * k, x[1] * k, x[2] * k, x[3] * k]
 
 
 def _unit_l(x) -> list:
     return _scaled(x, 1.0 / math.sqrt(_dot(x, x)))
-
-
-def _vec_mat(x, H) -> list:
-    """x^T H for a 4-list x and a flat (16,) row-major list H."""
-    x0, x1, x2, x3 = x
-    return [x0 * H[j] + x1 * H[4 + j] + x2 * H[8 + j] + x3 * H[12 + j] for j in range(4)]
-
-
-def _mat_vec(H, x) -> list:
-    """H x for a flat (16,) row-major list H and a 4-list x."""
-    x0, x1, x2, x3 = x
-    return [H[i] * x0 + H[i + 1] * x1 + H[i + 2] * x2 + H[i + 3] * x3 for i in (0, 4, 8, 12)]
 
 
 def _axis_planes_l(x, y) -> tuple[list, list]:

@@ -35,6 +35,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from projservo_drake.projective._floats import dot as _dot
+from projservo_drake.projective._floats import mat_vec as _mat_vec
+from projservo_drake.projective._floats import vec_mat as _vec_mat
+
 
 def visibility_sign(a: np.ndarray, O: np.ndarray) -> float:
     """sign(a @ O) in {-1, 0, 1}: the side of plane ``a`` (4,) that ``O`` (4,) is on."""
@@ -73,26 +77,6 @@ def hinge_thresholds(a: np.ndarray, Hr: np.ndarray, O: np.ndarray) -> tuple[floa
 
 # The same on lists of Python floats: 4-vectors and row-major flattened 4 x 4 operators (numpy's
 # per-call overhead would dominate on these sizes).
-
-
-def _dot(x, y) -> float:
-    return x[0] * y[0] + x[1] * y[1] + x[2] * y[2] + x[3] * y[3]
-
-
-def _mat_vec(H, x) -> list:
-    x0, x1, x2, x3 = x
-    return [H[i] * x0 + H[i + 1] * x1 + H[i + 2] * x2 + H[i + 3] * x3 for i in (0, 4, 8, 12)]
-
-
-def _vec_mat(x, H) -> list:
-    x0, x1, x2, x3 = x
-    h0, h1, h2, h3, h4, h5, h6, h7, h8, h9, h10, h11, h12, h13, h14, h15 = H
-    return [
-        x0 * h0 + x1 * h4 + x2 * h8 + x3 * h12,
-        x0 * h1 + x1 * h5 + x2 * h9 + x3 * h13,
-        x0 * h2 + x1 * h6 + x2 * h10 + x3 * h14,
-        x0 * h3 + x1 * h7 + x2 * h11 + x3 * h15,
-    ]
 
 
 def _sign(x: float) -> float:
