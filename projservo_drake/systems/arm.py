@@ -182,6 +182,8 @@ class KinematicJoints(LeafSystem):
         else:
             w_new = u
             q_new = q + u * dt
+        if (q_new > self._lo).all() and (q_new < self._hi).all():
+            return q_new, w_new  # the usual case: no joint at a limit
         at_limit = (q_new <= self._lo) | (q_new >= self._hi)
         q_new = np.clip(q_new, self._lo, self._hi)
         return q_new, np.where(at_limit, 0.0, w_new)
@@ -189,8 +191,9 @@ class KinematicJoints(LeafSystem):
     def _now(self, context):
         x = context.get_discrete_state(self._x).get_value()
         n = self._n
-        u = np.asarray(self._u.Eval(context), float)
-        return self.advance(x[:n], x[n : 2 * n], u, context.get_time() - x[2 * n])
+        return self.advance(
+            x[:n], x[n : 2 * n], self._u.Eval(context), context.get_time() - x[2 * n]
+        )
 
     def _calc_state(self, context, output):
         q, w = self._now(context)
@@ -199,13 +202,16 @@ class KinematicJoints(LeafSystem):
     def _calc_poses(self, context, value):
         q = self._state_port.Eval(context)[: self._n]
         self._plant.SetPositions(self._plant_ctx, q)
-        value.set_value(self._plant.get_body_poses_output_port().Eval(self._plant_ctx))
+        # Copied as an AbstractValue (C++), not through a Python list of RigidTransforms.
+        value.SetFrom(self._plant.get_body_poses_output_port().EvalAbstract(self._plant_ctx))
 
     def _update(self, context, discrete_state):
-        q, w = self._now(context)
-        discrete_state.get_mutable_vector(self._x).set_value(
-            np.concatenate([q, w, [context.get_time()]])
-        )
+        # [q, w] now is the state output's value (cached when the controller, updated at the
+        # same time, has read the joints), then t_k.
+        x = np.empty(2 * self._n + 1)
+        x[:-1] = self._state_port.Eval(context)
+        x[-1] = context.get_time()
+        discrete_state.get_mutable_vector(self._x).set_value(x)
 
 
 def add_kinematic_interface(

@@ -56,11 +56,6 @@ def point_segment_distance(p, a, b) -> float:
     return math.sqrt(float(e @ e))
 
 
-def _finite(x, nan: float):
-    """np.nan_to_num(x, nan=nan), without its cost when x is all finite (the usual case)."""
-    return x if np.isfinite(x).all() else np.nan_to_num(x, nan=nan)
-
-
 class GroundTruthMonitor(LeafSystem):
     """Per-sample ground-truth errors and the convergence test.
 
@@ -103,6 +98,11 @@ class GroundTruthMonitor(LeafSystem):
         self._goal_px2 = np.stack(self._goal_px)  # (2, 2, N)
         self._c0 = face_normal_and_centre(X_WT_start, tool)[1]
         self._c1 = face_normal_and_centre(X_WT_goal, tool)[1]
+        self._c01 = self._c1 - self._c0
+        self._c01_L2 = float(self._c01 @ self._c01)
+        self._p_TM, self._X_TF = tool.p_TM, tool.X_TF
+        self._order = tuple(self.layout.slices)  # the sample's fields, in the vector's order
+        self._last_key, self._last_sample = None, None  # _calc_sample's memo
         self._tol = (image_tol_px, marker_tol_m, hold_s)
         self._stop = stop_when_converged
         self._poses = self.DeclareAbstractInputPort(
@@ -137,41 +137,61 @@ class GroundTruthMonitor(LeafSystem):
         return p, marker_err, np.concatenate(img_err), px, out
 
     def _calc_sample(self, context, output):
-        # The quantities of _errors and face_normal_and_centre, both cameras in one go (this
-        # runs once or twice a frame: it is most of the monitor's cost).
-        L = self.layout.slices
+        # The quantities of _errors and face_normal_and_centre, both cameras in one go, the
+        # vector concatenated in the layout's order. The sample is a function of the inputs
+        # only: when they are those of the last call (the logger's publish and the
+        # convergence update at one frame time see the same inputs in different cache
+        # states), the last sample is given again instead of computed twice.
         X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
         x = self._state_in.Eval(context)
         cmd = self._cmd_in.Eval(context)
         status = self._status_in.Eval(context)
-        p = marker_positions(X_WT, self._tool)  # (3, N)
+        key = (X_WT.tobytes(), x.tobytes(), cmd.tobytes(), status.tobytes())
+        if key == self._last_key:
+            output.SetFromVector(self._last_sample)
+            return
+        n = self._n
+        stacked = self._stacked
+        p = X_WT[:3, :3] @ self._p_TM + X_WT[:3, 3:4]  # world.marker_positions, (3, N)
         d = p - self._goal_p
-        uv, depth = self._stacked.project(p)  # (2 cams, 2, N), (2, N)
+        uv, depth = stacked.project(p)  # (2 cams, 2, N), (2, N)
         e = uv - self._goal_px2
-        inside = self._stacked.in_image(uv, depth)
-        X_WF = X_WT @ self._tool.X_TF
-        normal, centre = X_WF[:3, 2], X_WF[:3, 3].copy()
-        dc = self._stacked.p_WC - centre  # (2, 3)
-        y = np.zeros(self.layout.size)
-        y[L["marker_error_m"]] = np.sqrt((d * d).sum(axis=0))
+        X_WF = X_WT @ self._X_TF
+        normal, centre = X_WF[:3, 2], X_WF[:3, 3]
+        dc = stacked.p_WC - centre  # (2, 3)
         img_err = np.sqrt((e * e).sum(axis=1)).ravel()
-        y[L["image_error_px"]] = (
-            img_err if np.isfinite(img_err).all() else np.nan_to_num(img_err, nan=1e6, posinf=1e6)
-        )
-        y[L["visibility_cosine"]] = (dc @ normal) / np.sqrt((dc * dc).sum(axis=1))
-        y[L["out_of_image"]] = (~inside).sum(axis=1)
+        if not np.isfinite(img_err).all():
+            img_err = np.nan_to_num(img_err, nan=1e6, posinf=1e6)
         finite_cmd = bool(np.isfinite(cmd).all())
-        y[L["nan_command"]] = float(not finite_cmd)
-        y[L["joint_speed"]] = np.abs(x[self._n :])
-        y[L["q"]] = x[: self._n]
-        y[L["command"]] = cmd if finite_cmd else np.nan_to_num(cmd)
-        y[L["centre"]] = centre
-        y[L["tool_rotation"]] = X_WT[:3, :3].ravel()
-        y[L["centre_deviation_m"]] = point_segment_distance(centre, self._c0, self._c1)
-        y[L["true_px"]] = _finite(uv.ravel(), -1e6)
-        y[L["controller_status"]] = status[0]
-        y[L["controller_step_us"]] = status[1]
+        true_px = uv.ravel()
+        if not np.isfinite(true_px).all():
+            true_px = np.nan_to_num(true_px, nan=-1e6)
+        parts = {
+            "marker_error_m": np.sqrt((d * d).sum(axis=0)),
+            "image_error_px": img_err,
+            "visibility_cosine": (dc @ normal) / np.sqrt((dc * dc).sum(axis=1)),
+            "out_of_image": (~stacked.in_image(uv, depth)).sum(axis=1),
+            "nan_command": (float(not finite_cmd),),
+            "joint_speed": np.abs(x[n:]),
+            "q": x[:n],
+            "command": cmd if finite_cmd else np.nan_to_num(cmd),
+            "centre": centre,
+            "tool_rotation": X_WT[:3, :3].ravel(),
+            "centre_deviation_m": (self._centre_deviation(centre),),
+            "true_px": true_px,
+            "controller_status": status[:1],
+            "controller_step_us": status[1:2],
+        }
+        y = np.concatenate([parts[name] for name in self._order], dtype=float)
+        self._last_key, self._last_sample = key, y
         output.SetFromVector(y)
+
+    def _centre_deviation(self, centre) -> float:
+        """point_segment_distance(centre, c0, c1), the segment's constants computed once."""
+        a, ab, L2 = self._c0, self._c01, self._c01_L2
+        s = 0.0 if L2 < 1e-12 else min(max(float((centre - a) @ ab) / L2, 0.0), 1.0)
+        e = centre - (a + s * ab)
+        return math.sqrt(float(e @ e))
 
     def converged_at(self, context) -> float:
         """Start of the held convergence (s), or -1 when not converged."""
@@ -181,10 +201,11 @@ class GroundTruthMonitor(LeafSystem):
         image_tol, marker_tol, hold = self._tol
         y = self._sample.Eval(context)
         L = self.layout.slices
-        marker_err, img_err = y[L["marker_error_m"]], y[L["image_error_px"]]
         hold_start, converged_at = context.get_discrete_state(self._conv).get_value()
         t = context.get_time()
-        ok = bool(np.max(marker_err) <= marker_tol and np.max(img_err) <= image_tol)
+        ok = bool(
+            y[L["marker_error_m"]].max() <= marker_tol and y[L["image_error_px"]].max() <= image_tol
+        )
         if converged_at < 0:
             if not ok:
                 hold_start = -1.0

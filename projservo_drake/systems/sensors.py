@@ -110,10 +110,14 @@ class StereoSensor(LeafSystem):
         """With ``unrestricted``: writes the sensor's other state after a capture."""
 
     def _push(self, context, new) -> np.ndarray:
-        new = np.array(new, dtype=float)
-        new[-1] = context.get_time()
+        # The ring shifted by one capture, ``new`` (t_capture stamped) last: one array.
         ring = context.get_discrete_state(self._ring).get_value()
-        return np.concatenate([ring[self._size :], new])
+        size = self._size
+        out = np.empty(ring.shape[0])
+        out[:-size] = ring[size:]
+        out[-size:] = new
+        out[-1] = context.get_time()
+        return out
 
     def _discrete(self, context, discrete_state):
         ring = self._push(context, self.measure(context))
@@ -154,6 +158,9 @@ class IdealStereoSensor(StereoSensor):
         self._cameras = cameras
         self._stacked = StackedCameras(cameras)
         self._tool = tool
+        self._p_TM = tool.p_TM
+        self._X_TF = tool.X_TF
+        self._off_face = ~np.asarray(tool.on_face, bool)
         self._body_index = int(tool_body_index)
         self._noise = float(noise_px)
         self._seed = int(seed)
@@ -162,17 +169,27 @@ class IdealStereoSensor(StereoSensor):
         )
 
     def measure(self, context) -> np.ndarray:
-        # capture() with both cameras projected together (rig.StackedCameras): the same pixels
+        # capture() with both cameras projected together (rig.StackedCameras) and the
+        # observation packed in place (observations.pack_observation's layout): the same pixels
         # to rounding, the same noise draws (camera 1's then camera 2's) and validity.
         X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
-        frame = self.frame_index(context.get_time())
-        tool = self._tool
-        p_W = marker_positions(X_WT, tool)
-        normal, centre = face_normal_and_centre(X_WT, tool)
-        uv, depth = self._stacked.project(p_W)  # (2, 2, N), (2, N)
+        stacked = self._stacked
+        p_W = X_WT[:3, :3] @ self._p_TM + X_WT[:3, 3:4]  # world.marker_positions
+        X_WF = X_WT @ self._X_TF  # world.face_normal_and_centre
+        uv, depth = stacked.project(p_W)  # (2, 2, N), (2, N)
         if self._noise > 0:
-            rng = np.random.default_rng([self._seed, frame])
+            rng = np.random.default_rng([self._seed, self.frame_index(context.get_time())])
             uv = uv + rng.normal(0.0, self._noise, size=uv.shape)
-        valid = self._stacked.in_image(uv, depth)
-        valid[(self._stacked.p_WC - centre) @ normal <= 0] &= ~tool.on_face
-        return pack_observation(uv[0], uv[1], valid[0], valid[1], 0.0)
+        valid = stacked.in_image(uv, depth)  # (2, N)
+        away = (stacked.p_WC - X_WF[:3, 3]) @ X_WF[:3, 2] <= 0
+        if away.any():
+            valid[away] &= self._off_face
+        N = self._n
+        obs = np.empty(self._size)
+        pixels = obs[: 4 * N].reshape(uv.shape)
+        pixels[...] = uv
+        if not valid.all():
+            np.copyto(pixels, np.nan, where=~valid[:, None, :])
+        obs[4 * N : 6 * N] = valid.ravel()
+        obs[-1] = 0.0
+        return obs
