@@ -193,19 +193,37 @@ class GroundTruthMonitor(LeafSystem):
         e = centre - (a + s * ab)
         return math.sqrt(float(e @ e))
 
+    def _convergence_errors(self, context):
+        """The sample's marker_error_m and image_error_px at ``context``.
+
+        They depend on the tool pose only: the memoized sample's when it had this pose (the
+        kinematic loop: the logger's sample of this frame), else only they are computed (the
+        dynamic loop, where the update sees the plant after its step at this time and the
+        logger before it), as _calc_sample computes them.
+        """
+        X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
+        L = self.layout.slices
+        if self._last_key is not None and X_WT.tobytes() == self._last_key[0]:
+            y = self._last_sample
+            return y[L["marker_error_m"]], y[L["image_error_px"]]
+        p = X_WT[:3, :3] @ self._p_TM + X_WT[:3, 3:4]
+        d = p - self._goal_p
+        e = self._stacked.project(p)[0] - self._goal_px2
+        img_err = np.sqrt((e * e).sum(axis=1)).ravel()
+        if not np.isfinite(img_err).all():
+            img_err = np.nan_to_num(img_err, nan=1e6, posinf=1e6)
+        return np.sqrt((d * d).sum(axis=0)), img_err
+
     def converged_at(self, context) -> float:
         """Start of the held convergence (s), or -1 when not converged."""
         return float(context.get_discrete_state(self._conv).get_value()[1])
 
     def _update(self, context, discrete_state):
         image_tol, marker_tol, hold = self._tol
-        y = self._sample.Eval(context)
-        L = self.layout.slices
+        marker_err, img_err = self._convergence_errors(context)
         hold_start, converged_at = context.get_discrete_state(self._conv).get_value()
         t = context.get_time()
-        ok = bool(
-            y[L["marker_error_m"]].max() <= marker_tol and y[L["image_error_px"]].max() <= image_tol
-        )
+        ok = bool(marker_err.max() <= marker_tol and img_err.max() <= image_tol)
         if converged_at < 0:
             if not ok:
                 hold_start = -1.0
