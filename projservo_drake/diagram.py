@@ -35,6 +35,7 @@ from projservo_drake.control.finish import FinishSchedule
 from projservo_drake.errors import ScenarioError
 from projservo_drake.observations import pack_observation, unpack_observation
 from projservo_drake.projective.structure_fit import MarkerStructure
+from projservo_drake.rig import MarkerProjection
 from projservo_drake.scenario import Scenario, reconstruction_of, validate
 from projservo_drake.systems.arm import ArmPorts, add_arm_interface
 from projservo_drake.systems.controllers import ControllerSetup, make_controller
@@ -145,7 +146,9 @@ def rendered_goal_images(scenario: Scenario, q_goal) -> np.ndarray:
     return OfflineStereoRenderer(scenario).observe(q_goal)
 
 
-def add_stereo_sensor(builder, world: World, scenario: Scenario, body_poses, *, save_images=None):
+def add_stereo_sensor(
+    builder, world: World, scenario: Scenario, body_poses, *, save_images=None, projection=None
+):
     """The scenario's stereo sensor (ideal or rendered) and, when ``faults`` asks for
     dropped frames or outliers, the fault block after it.
 
@@ -153,6 +156,8 @@ def add_stereo_sensor(builder, world: World, scenario: Scenario, body_poses, *, 
     (named ``stereo_sensor``), or the :class:`~projservo_drake.systems.faults.FrameFaults`
     fed by it (``sensor_faults``). body_poses: the output port of the arm's body poses
     (the ideal sensor reads them; the rendered cameras read the scene graph instead).
+    projection: the ideal sensor's :class:`~projservo_drake.rig.MarkerProjection` of
+    ``world.cameras`` (shared with the monitor), else its own.
     """
     s = scenario.sensor
     if s.kind == "rendered":
@@ -173,6 +178,7 @@ def add_stereo_sensor(builder, world: World, scenario: Scenario, body_poses, *, 
                 latency_frames=s.latency_frames,
                 noise_px=s.noise_px,
                 seed=s.seed,
+                projection=projection,
             )
         )
         sensor.set_name("stereo_sensor")
@@ -341,8 +347,21 @@ def add_generator(
     return generator, target
 
 
-def add_monitor(builder, scenario: Scenario, world: World, arm: ArmPorts, X_WT_start, X_WT_goal):
-    """The ground-truth monitor (metrics only; it never feeds the loop)."""
+def add_monitor(
+    builder,
+    scenario: Scenario,
+    world: World,
+    arm: ArmPorts,
+    X_WT_start,
+    X_WT_goal,
+    *,
+    projection=None,
+):
+    """The ground-truth monitor (metrics only; it never feeds the loop).
+
+    projection: a :class:`~projservo_drake.rig.MarkerProjection` of ``world.cameras`` to
+    share with the ideal sensor (one projection of the markers a frame), else its own.
+    """
     cv = scenario.convergence
     monitor = builder.AddSystem(
         GroundTruthMonitor(
@@ -356,6 +375,7 @@ def add_monitor(builder, scenario: Scenario, world: World, arm: ArmPorts, X_WT_s
             marker_tol_m=cv.marker_tol_mm * 1e-3,
             hold_s=cv.hold_s,
             stop_when_converged=cv.stop_when_converged,
+            projection=projection,
         )
     )
     monitor.set_name("ground_truth_monitor")
@@ -430,7 +450,11 @@ def build_closed_loop(
     setup = controller_setup(scenario, world, projective_model)
     block = add_controller(builder, scenario, world, controller=controller, setup=setup)
     arm = add_arm_interface(builder, world, scenario, q_start=q_start)
-    sensor = add_stereo_sensor(builder, world, scenario, arm.body_poses, save_images=save_images)
+    # The markers' true projection, computed once for the sensor and the monitor at a pose.
+    projection = MarkerProjection(world.cameras, world.tool.p_TM)
+    sensor = add_stereo_sensor(
+        builder, world, scenario, arm.body_poses, save_images=save_images, projection=projection
+    )
     observations = sensor.GetOutputPort("observations")
 
     reconstruction = None
@@ -477,7 +501,9 @@ def build_closed_loop(
     qdot = block.GetOutputPort("joint_velocity_command")
     builder.Connect(qdot, arm.command)
 
-    monitor = add_monitor(builder, scenario, world, arm, X_WT_start, X_WT_goal)
+    monitor = add_monitor(
+        builder, scenario, world, arm, X_WT_start, X_WT_goal, projection=projection
+    )
     builder.Connect(qdot, monitor.GetInputPort("command"))
     builder.Connect(block.GetOutputPort("status"), monitor.GetInputPort("controller_status"))
     monitor_log = LogVectorOutput(monitor.get_output_port(0), builder, 1.0 / rate)

@@ -166,6 +166,33 @@ class StackedCameras:
         return (depth > 0) & ((uv >= 0) & (uv <= self._bounds)).all(axis=1)
 
 
+class MarkerProjection:
+    """Tool markers (``p_TM`` (3, N), tool frame) seen by stacked cameras, the last pose's kept.
+
+    ``projection(X_WT)`` returns ``(p_W (3, N), uv (k, 2, N), depth (k, N))``:
+    ``world.marker_positions`` and :meth:`StackedCameras.project`, as read-only arrays. The
+    result of the last tool pose X_WT (4, 4) is kept, so that the blocks that look at one
+    pose in a frame (the ideal sensor, the monitor) share one projection when they share
+    this object.
+    """
+
+    def __init__(self, cameras, p_TM):
+        self.stacked = cameras if isinstance(cameras, StackedCameras) else StackedCameras(cameras)
+        self.p_TM = np.asarray(p_TM, float)
+        self._key = None
+        self._value = None
+
+    def __call__(self, X_WT: np.ndarray):
+        key = X_WT.tobytes()
+        if key != self._key:
+            p_W = X_WT[:3, :3] @ self.p_TM + X_WT[:3, 3:4]
+            uv, depth = self.stacked.project(p_W)
+            for a in (p_W, uv, depth):
+                a.flags.writeable = False
+            self._key, self._value = key, (p_W, uv, depth)
+        return self._value
+
+
 def make_rig(
     *, position, look_at, baseline, focal_px, width, height, down=DOWN
 ) -> tuple[PinholeCamera, PinholeCamera, np.ndarray]:

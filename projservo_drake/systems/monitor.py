@@ -11,7 +11,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from projservo_drake.rig import StackedCameras
+from projservo_drake.rig import MarkerProjection
 from projservo_drake.world import ToolGeometry, face_normal_and_centre, marker_positions
 
 
@@ -68,7 +68,9 @@ class GroundTruthMonitor(LeafSystem):
     at ``period``: converged means every marker within ``image_tol_px`` of its
     goal in both images and within ``marker_tol_m`` in space, held for
     ``hold_s``. With ``stop_when_converged`` the update then ends the
-    simulation (EventStatus.ReachedTermination).
+    simulation (EventStatus.ReachedTermination). projection: a
+    :class:`~projservo_drake.rig.MarkerProjection` of these cameras and markers to share
+    (with the ideal sensor, which sees the same pose at a frame), else its own.
     """
 
     def __init__(
@@ -85,6 +87,7 @@ class GroundTruthMonitor(LeafSystem):
         hold_s: float,
         stop_when_converged: bool,
         n_joints: int = 6,
+        projection: MarkerProjection | None = None,
     ):
         super().__init__()
         self._cams = cameras
@@ -94,13 +97,15 @@ class GroundTruthMonitor(LeafSystem):
         self.layout = MonitorLayout(tool.n_markers, n_joints)
         self._goal_p = marker_positions(X_WT_goal, tool)
         self._goal_px = [cam.project(self._goal_p)[0] for cam in cameras]
-        self._stacked = StackedCameras(cameras)  # both cameras at once, camera 1 first
+        # Both cameras at once, camera 1 first; the projection shared with the sensor by the loop.
+        self._projection = projection or MarkerProjection(cameras, tool.p_TM)
+        self._stacked = self._projection.stacked
         self._goal_px2 = np.stack(self._goal_px)  # (2, 2, N)
         self._c0 = face_normal_and_centre(X_WT_start, tool)[1]
         self._c1 = face_normal_and_centre(X_WT_goal, tool)[1]
         self._c01 = self._c1 - self._c0
         self._c01_L2 = float(self._c01 @ self._c01)
-        self._p_TM, self._X_TF = tool.p_TM, tool.X_TF
+        self._X_TF = tool.X_TF
         self._order = tuple(self.layout.slices)  # the sample's fields, in the vector's order
         self._last_key, self._last_sample = None, None  # _calc_sample's memo
         self._tol = (image_tol_px, marker_tol_m, hold_s)
@@ -152,9 +157,8 @@ class GroundTruthMonitor(LeafSystem):
             return
         n = self._n
         stacked = self._stacked
-        p = X_WT[:3, :3] @ self._p_TM + X_WT[:3, 3:4]  # world.marker_positions, (3, N)
+        p, uv, depth = self._projection(X_WT)  # (3, N), (2 cams, 2, N), (2, N)
         d = p - self._goal_p
-        uv, depth = stacked.project(p)  # (2 cams, 2, N), (2, N)
         e = uv - self._goal_px2
         X_WF = X_WT @ self._X_TF
         normal, centre = X_WF[:3, 2], X_WF[:3, 3]
@@ -206,9 +210,9 @@ class GroundTruthMonitor(LeafSystem):
         if self._last_key is not None and X_WT.tobytes() == self._last_key[0]:
             y = self._last_sample
             return y[L["marker_error_m"]], y[L["image_error_px"]]
-        p = X_WT[:3, :3] @ self._p_TM + X_WT[:3, 3:4]
+        p, uv, _ = self._projection(X_WT)
         d = p - self._goal_p
-        e = self._stacked.project(p)[0] - self._goal_px2
+        e = uv - self._goal_px2
         img_err = np.sqrt((e * e).sum(axis=1)).ravel()
         if not np.isfinite(img_err).all():
             img_err = np.nan_to_num(img_err, nan=1e6, posinf=1e6)

@@ -17,7 +17,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from projservo_drake.observations import observation_size, pack_observation
-from projservo_drake.rig import PinholeCamera, StackedCameras
+from projservo_drake.rig import MarkerProjection, PinholeCamera
 from projservo_drake.world import ToolGeometry, face_normal_and_centre, marker_positions
 
 
@@ -140,7 +140,9 @@ class IdealStereoSensor(StereoSensor):
     Output ``observations``: see :class:`StereoSensor`.
 
     Pixel noise is drawn from a generator seeded by ``(seed, frame index)``, so
-    a run is reproducible without a random state.
+    a run is reproducible without a random state. projection: a
+    :class:`~projservo_drake.rig.MarkerProjection` of these cameras and markers to share
+    (with the monitor), else its own.
     """
 
     def __init__(
@@ -153,12 +155,14 @@ class IdealStereoSensor(StereoSensor):
         latency_frames: int = 1,
         noise_px: float = 0.0,
         seed: int = 0,
+        projection: MarkerProjection | None = None,
     ):
         super().__init__(n_markers=tool.n_markers, rate_hz=rate_hz, latency_frames=latency_frames)
         self._cameras = cameras
-        self._stacked = StackedCameras(cameras)
+        # The noise-free projection of the markers; shared with the monitor by the loop.
+        self._projection = projection or MarkerProjection(cameras, tool.p_TM)
+        self._stacked = self._projection.stacked
         self._tool = tool
-        self._p_TM = tool.p_TM
         self._X_TF = tool.X_TF
         self._off_face = ~np.asarray(tool.on_face, bool)
         self._body_index = int(tool_body_index)
@@ -174,9 +178,8 @@ class IdealStereoSensor(StereoSensor):
         # to rounding, the same noise draws (camera 1's then camera 2's) and validity.
         X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
         stacked = self._stacked
-        p_W = X_WT[:3, :3] @ self._p_TM + X_WT[:3, 3:4]  # world.marker_positions
+        uv, depth = self._projection(X_WT)[1:]  # (2, 2, N), (2, N), read-only
         X_WF = X_WT @ self._X_TF  # world.face_normal_and_centre
-        uv, depth = stacked.project(p_W)  # (2, 2, N), (2, N)
         if self._noise > 0:
             rng = np.random.default_rng([self._seed, self.frame_index(context.get_time())])
             uv = uv + rng.normal(0.0, self._noise, size=uv.shape)
