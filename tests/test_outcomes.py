@@ -243,3 +243,26 @@ def test_monitor_convergence_stays_latched_when_the_tool_leaves():
     # The hold is complete at the first sample 0.5 s after 1.00 s: 1.52 s (25 Hz samples).
     assert stopped == pytest.approx(1.52)
     assert np.all(seen[T >= 1.52 - 1e-9] == pytest.approx(1.0))
+
+
+def test_monitor_update_tests_the_pose_it_sees_not_the_last_sample_s():
+    """The update reuses the logged sample's errors only at the same tool pose: a sample
+    evaluated at the goal, then an update at a pose 10 mm off (the dynamic loop's case: the
+    logger and the update see the plant on either side of its step) is not converged, and
+    the reverse is."""
+    mon, ctx, X_goal = _monitor(hold_s=0.0)
+    port = mon.GetInputPort("body_poses")
+    X_off = X_goal.copy()
+    X_off[0, 3] += 0.01
+    for sampled, updated, converged in ((X_goal, X_off, False), (X_off, X_goal, True)):
+        c = mon.CreateDefaultContext()
+        c.SetTimeStateAndParametersFrom(ctx)
+        for name in ("state", "command", "controller_status"):
+            mon.GetInputPort(name).FixValue(c, mon.GetInputPort(name).Eval(ctx))
+        port.FixValue(c, AbstractValue.Make([RigidTransform(sampled)]))
+        y = mon.get_output_port(0).Eval(c)
+        err = y[mon.layout.slices["marker_error_m"]].max()
+        assert (err < 1e-12) == (sampled is X_goal)
+        port.FixValue(c, AbstractValue.Make([RigidTransform(updated)]))
+        mon._update(c, c.get_mutable_discrete_state())
+        assert (mon.converged_at(c) >= 0) == converged

@@ -14,6 +14,24 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from projservo_drake.rig import MarkerProjection
 from projservo_drake.world import ToolGeometry, face_normal_and_centre, marker_positions
 
+#: The sample's fields in the vector's order (MonitorLayout's; _calc_sample concatenates them).
+_FIELDS = (
+    "marker_error_m",
+    "image_error_px",
+    "visibility_cosine",
+    "out_of_image",
+    "nan_command",
+    "joint_speed",
+    "q",
+    "command",
+    "centre",
+    "tool_rotation",
+    "centre_deviation_m",
+    "true_px",
+    "controller_status",
+    "controller_step_us",
+)
+
 
 class MonitorLayout:
     """Named slices of the monitor's sample vector (N markers, n joints)."""
@@ -106,8 +124,10 @@ class GroundTruthMonitor(LeafSystem):
         self._c01 = self._c1 - self._c0
         self._c01_L2 = float(self._c01 @ self._c01)
         self._X_TF = tool.X_TF
-        self._order = tuple(self.layout.slices)  # the sample's fields, in the vector's order
-        self._last_key, self._last_sample = None, None  # _calc_sample's memo
+        if tuple(self.layout.slices) != _FIELDS:
+            raise AssertionError("MonitorLayout and GroundTruthMonitor._calc_sample disagree")
+        self._n_markers = tool.n_markers
+        self._errors_key, self._errors = None, None  # _errors_of's last pose
         self._tol = (image_tol_px, marker_tol_m, hold_s)
         self._stop = stop_when_converged
         self._poses = self.DeclareAbstractInputPort(
@@ -142,53 +162,55 @@ class GroundTruthMonitor(LeafSystem):
         return p, marker_err, np.concatenate(img_err), px, out
 
     def _calc_sample(self, context, output):
-        # The quantities of _errors and face_normal_and_centre, both cameras in one go, the
-        # vector concatenated in the layout's order. The sample is a function of the inputs
-        # only: when they are those of the last call (the logger's publish and the
-        # convergence update at one frame time see the same inputs in different cache
-        # states), the last sample is given again instead of computed twice.
+        # The quantities of _errors and face_normal_and_centre, both cameras in one go (the
+        # projection shared with the sensor), concatenated in the layout's order (_FIELDS).
         X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
         x = self._state_in.Eval(context)
         cmd = self._cmd_in.Eval(context)
         status = self._status_in.Eval(context)
-        key = (X_WT.tobytes(), x.tobytes(), cmd.tobytes(), status.tobytes())
-        if key == self._last_key:
-            output.SetFromVector(self._last_sample)
-            return
         n = self._n
         stacked = self._stacked
         p, uv, depth = self._projection(X_WT)  # (3, N), (2 cams, 2, N), (2, N)
-        d = p - self._goal_p
-        e = uv - self._goal_px2
+        marker_err, img_err = self._errors_of(X_WT, p, uv)
         X_WF = X_WT @ self._X_TF
         normal, centre = X_WF[:3, 2], X_WF[:3, 3]
         dc = stacked.p_WC - centre  # (2, 3)
-        img_err = np.sqrt((e * e).sum(axis=1)).ravel()
-        if not np.isfinite(img_err).all():
-            img_err = np.nan_to_num(img_err, nan=1e6, posinf=1e6)
         finite_cmd = bool(np.isfinite(cmd).all())
         true_px = uv.ravel()
-        if not np.isfinite(true_px).all():
+        if not math.isfinite(true_px.sum()):  # (a shortcut: nan_to_num keeps finite values)
             true_px = np.nan_to_num(true_px, nan=-1e6)
-        parts = {
-            "marker_error_m": np.sqrt((d * d).sum(axis=0)),
-            "image_error_px": img_err,
-            "visibility_cosine": (dc @ normal) / np.sqrt((dc * dc).sum(axis=1)),
-            "out_of_image": (~stacked.in_image(uv, depth)).sum(axis=1),
-            "nan_command": (float(not finite_cmd),),
-            "joint_speed": np.abs(x[n:]),
-            "q": x[:n],
-            "command": cmd if finite_cmd else np.nan_to_num(cmd),
-            "centre": centre,
-            "tool_rotation": X_WT[:3, :3].ravel(),
-            "centre_deviation_m": (self._centre_deviation(centre),),
-            "true_px": true_px,
-            "controller_status": status[:1],
-            "controller_step_us": status[1:2],
-        }
-        y = np.concatenate([parts[name] for name in self._order], dtype=float)
-        self._last_key, self._last_sample = key, y
+        y = np.concatenate(
+            (
+                marker_err,
+                img_err,
+                (dc @ normal) / np.sqrt((dc * dc).sum(axis=1)),  # visibility_cosine
+                self._n_markers - stacked.in_image(uv, depth).sum(axis=1),  # out_of_image
+                (float(not finite_cmd),),  # nan_command
+                np.abs(x[n:]),  # joint_speed
+                x[:n],  # q
+                cmd if finite_cmd else np.nan_to_num(cmd),  # command
+                centre,
+                X_WT[:3, :3].ravel(),  # tool_rotation
+                (self._centre_deviation(centre),),  # centre_deviation_m
+                true_px,
+                status,  # controller_status, controller_step_us
+            ),
+            dtype=float,
+        )
         output.SetFromVector(y)
+
+    def _errors_of(self, X_WT, p, uv):
+        """marker_error_m and image_error_px of the markers ``p`` (3, N), pixels ``uv`` at
+        tool pose X_WT; the last pose's kept (the convergence update asks for them again)."""
+        key = X_WT.tobytes()
+        if key != self._errors_key:
+            d = p - self._goal_p
+            e = uv - self._goal_px2
+            img_err = np.sqrt((e * e).sum(axis=1)).ravel()
+            if not math.isfinite(img_err.sum()):  # (a shortcut: nan_to_num keeps finite values)
+                img_err = np.nan_to_num(img_err, nan=1e6, posinf=1e6)
+            self._errors_key, self._errors = key, (np.sqrt((d * d).sum(axis=0)), img_err)
+        return self._errors
 
     def _centre_deviation(self, centre) -> float:
         """point_segment_distance(centre, c0, c1), the segment's constants computed once."""
@@ -198,25 +220,13 @@ class GroundTruthMonitor(LeafSystem):
         return math.sqrt(float(e @ e))
 
     def _convergence_errors(self, context):
-        """The sample's marker_error_m and image_error_px at ``context``.
-
-        They depend on the tool pose only: the memoized sample's when it had this pose (the
-        kinematic loop: the logger's sample of this frame), else only they are computed (the
-        dynamic loop, where the update sees the plant after its step at this time and the
-        logger before it), as _calc_sample computes them.
-        """
+        """The sample's marker_error_m and image_error_px at ``context`` (they depend on the
+        tool pose only): those of the logger's sample at this frame when the pose is the same
+        (the kinematic loop), else computed (the dynamic loop, where the update sees the
+        plant after its step at this time and the logger before it)."""
         X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
-        L = self.layout.slices
-        if self._last_key is not None and X_WT.tobytes() == self._last_key[0]:
-            y = self._last_sample
-            return y[L["marker_error_m"]], y[L["image_error_px"]]
         p, uv, _ = self._projection(X_WT)
-        d = p - self._goal_p
-        e = uv - self._goal_px2
-        img_err = np.sqrt((e * e).sum(axis=1)).ravel()
-        if not np.isfinite(img_err).all():
-            img_err = np.nan_to_num(img_err, nan=1e6, posinf=1e6)
-        return np.sqrt((d * d).sum(axis=0)), img_err
+        return self._errors_of(X_WT, p, uv)
 
     def converged_at(self, context) -> float:
         """Start of the held convergence (s), or -1 when not converged."""

@@ -172,3 +172,29 @@ def test_the_sensor_measures_what_capture_returns(rig):
             np.testing.assert_allclose(obs.m2[:, v2], uv2[:, v2], rtol=1e-12, atol=1e-9)
             missing += np.count_nonzero(~v1) + np.count_nonzero(~v2)
     assert missing > 0
+
+
+def test_marker_projection_is_each_camera_s_and_keeps_the_last_pose(rig):
+    """rig.MarkerProjection (shared by the loop's sensor and monitor): the markers of a pose
+    through each PinholeCamera one by one; the same pose gives the kept result, another pose
+    a new one; the arrays are read-only (a shared result cannot be changed by one reader)."""
+    from projservo_drake.rig import MarkerProjection
+
+    cam1, cam2, _ = rig
+    tool = _tool()
+    proj = MarkerProjection((cam1, cam2), tool.p_TM)
+    X1, X2 = _pose_facing(cam1, True), _pose_facing(cam2, False, [0.7, 0.0, 0.65])
+    for X in (X1, X2):
+        p, uv, depth = proj(X)
+        p_ref = X[:3, :3] @ tool.p_TM + X[:3, 3:4]
+        np.testing.assert_allclose(p, p_ref, rtol=0, atol=1e-15)
+        for k, cam in enumerate((cam1, cam2)):
+            uv_k, depth_k = cam.project(p_ref)
+            np.testing.assert_allclose(uv[k], uv_k, rtol=1e-13, atol=1e-9)
+            np.testing.assert_allclose(depth[k], depth_k, rtol=1e-13, atol=1e-15)
+        assert not (p.flags.writeable or uv.flags.writeable or depth.flags.writeable)
+        with pytest.raises(ValueError):
+            uv[0, 0, 0] = 0.0
+    a = proj(X1)
+    assert proj(X1.copy()) is a  # the kept result for an equal pose
+    assert proj(X2)[1] is not a[1] and not np.allclose(proj(X2)[1], a[1])
