@@ -183,6 +183,8 @@ def _velocity(k, e, lam, reference, q0, q1, q2, branch, max_joint_speed):
 
 def _gains(gains, k: int):
     """The k gains as Python floats, or None if they are not k numbers."""
+    if type(gains) is tuple and len(gains) == k and all(type(x) is float for x in gains):
+        return gains  # the controller blocks' own gains (the usual case, nothing to convert)
     try:
         g = gains.tolist() if isinstance(gains, np.ndarray) else [float(x) for x in gains]
     except (TypeError, ValueError):
@@ -340,6 +342,70 @@ def _guard_branch(partition, v, fused) -> FusedGuard:
     return FusedGuard(branch, fused)
 
 
+#: generator_inputs' codes: the inputs are fine, a used marker or a joint is not finite, fewer
+#: than 3 face markers (or the centre marker) remain.
+INPUTS_OK, INPUTS_NAN, INPUTS_MISSING = 0, 1, 2
+
+
+def generator_inputs(
+    kinematics, A, valid, valid_target, q, *, P1, P2, M_home, on_face, gate2, centre=-1
+) -> tuple:
+    """What the TrajectoryGenerator checks and computes before the partition, in one call.
+
+    A: (4, N) current markers; valid, valid_target: (N,) bool, the markers of the current and
+    the target images (the markers used are valid in both); q: (n,) measured joints;
+    kinematics: the ProjectiveKinematics. Code INPUTS_NAN when a used marker or a joint is not
+    finite; else ``(H̄(q), Ĥ_j|Q) = kinematics.forward_and_operators(q)`` and, unless gate2 is
+    None, the markers whose pixels in P1, P2 (3, 4) miss their prediction ``H̄ M_home`` by more
+    than the gate (squared, gate2 px²) are dropped (kinematics.prediction_gate); face: the
+    used markers with ``on_face`` (N,) set; code INPUTS_MISSING when fewer than 3 of them
+    remain or the centre marker (>= 0) is not used.
+
+    Returns ``(code, A, H̄, ops_q, use, face)``, A as a C-contiguous float array (the
+    partition's layout), H̄ and ops_q None for INPUTS_NAN. One compiled call unless
+    ``PROJSERVO_JIT=0`` (:func:`generator_inputs_reference`).
+    """
+    if _jit.ENABLED:
+        A = _c64(A)
+        gate = gate2 is not None
+        try:  # the model's arrays and the input ports' vectors are float64; bool masks
+            code, H_bar, ops, use, face = _pkernels.generator_inputs(
+                A, valid, valid_target, _c64(q), *kinematics.kernel_arrays(), P1, P2, M_home,
+                on_face, gate, float(gate2) if gate else 0.0, int(centre),
+            )  # fmt: skip
+        except _pkernels.TypingError:  # not arrays of those types: the reference takes them
+            code = 3
+        if code != 3:
+            if code == INPUTS_NAN:
+                return code, A, None, None, use, face
+            return code, A, H_bar, ops, use, face
+    return generator_inputs_reference(
+        kinematics, A, valid, valid_target, q, P1=P1, P2=P2, M_home=M_home, on_face=on_face,
+        gate2=gate2, centre=centre,
+    )  # fmt: skip
+
+
+def generator_inputs_reference(
+    kinematics, A, valid, valid_target, q, *, P1, P2, M_home, on_face, gate2, centre=-1
+) -> tuple:
+    """:func:`generator_inputs` by the reference functions, one after the other."""
+    from projservo_drake.projective.kinematics import prediction_gate_reference
+
+    A = np.ascontiguousarray(A, dtype=float)
+    use = np.asarray(valid, bool) & np.asarray(valid_target, bool)
+    q = np.asarray(q, float)
+    if not (np.isfinite(A[:, use]).all() and np.isfinite(q).all()):
+        return INPUTS_NAN, A, None, None, use, np.empty(0, dtype=np.int64)
+    H_bar, ops_q = kinematics.forward_and_operators_reference(q)
+    if gate2 is not None:
+        use = prediction_gate_reference(P1, P2, A, H_bar, M_home, use, gate2)
+    face = np.flatnonzero(use & np.asarray(on_face, bool))
+    code = INPUTS_OK
+    if face.shape[0] < 3 or (centre >= 0 and not use[centre]):
+        code = INPUTS_MISSING
+    return code, A, H_bar, ops_q, use, face
+
+
 def fused_partition(
     A: np.ndarray,
     A_target: np.ndarray,
@@ -401,6 +467,56 @@ def fused_partition(
         positive_angles=positive_angles,
         guard_margin=guard_margin,
     )
+
+
+class FusedPartition:
+    """:func:`fused_partition` with the arguments that are constant over a run bound once.
+
+    ``FusedPartition(P1=, P2=, optical_centres=, a_inf=, centre=, guard_margin=, ...)(A, A_target,
+    face, ops_q, target)`` is ``fused_partition(A, A_target, face=face, ops_q=ops_q, target=target,
+    **bound)``; positive_angles is True. The control loop's call (the TrajectoryGenerator's, once
+    a frame): A a C-contiguous float array and face an int64 index array as
+    :func:`generator_inputs` returns them, target the target's face_side.
+    """
+
+    def __init__(self, *, P1, P2, optical_centres, a_inf, centre: int | None = None,
+                 guard_margin: float | None = None, pixel_tol: float = DEFAULT_PIXEL_TOL,
+                 rtol: float = mech.DEFAULT_RTOL,
+                 singular_rtol: float = mech.DEFAULT_SINGULAR_RTOL):  # fmt: skip
+        self._kw = dict(
+            P1=P1, P2=P2, optical_centres=optical_centres, centre=centre, pixel_tol=pixel_tol,
+            rtol=rtol, singular_rtol=singular_rtol, a_inf=a_inf, positive_angles=True,
+            guard_margin=guard_margin,
+        )  # fmt: skip
+        self._guard_margin = guard_margin
+        self._centres = optical_centres
+        O = _visibility.centres_array(optical_centres)
+        fast = O.ndim == 2 and O.shape[0] > 0 and O.shape[1] == 4
+        fast = fast and (centre is None or centre >= 0)
+        self._O = O
+        self._args = None
+        if fast:
+            self._args = (
+                _c64(P1), _c64(P2), -1 if centre is None else int(centre), float(pixel_tol),
+                float(rtol), float(singular_rtol), _c64(a_inf),
+            )  # fmt: skip
+            guard = guard_margin is not None
+            self._tail = (True, O, _QR_RANK_RTOL, guard, float(guard_margin) if guard else 0.0)
+
+    def __call__(self, A, A_target, face, ops_q, target) -> tuple:
+        """``(partition, q_hat_s, Ĥs, θs, thresholds, guard)`` as :func:`fused_partition`."""
+        if _jit.ENABLED and self._args is not None:
+            P1, P2, centre, pixel_tol, rtol, srtol, ai = self._args
+            try:
+                out = _pkernels.partition_fused(
+                    A, face, ops_q, P1, P2, centre, pixel_tol, rtol, srtol, ai, target.F,
+                    target.vec, True, *self._tail,
+                )  # fmt: skip
+            except _pkernels.TypingError:  # not C float arrays: the general path takes them
+                out = None
+            if out is not None and out[9] == 0.0:
+                return _fused_from_kernel(out, ops_q, self._O, self._centres, self._guard_margin)
+        return fused_partition(A, A_target, face=face, ops_q=ops_q, target=target, **self._kw)
 
 
 _FUSED_LAYOUTS = {}
@@ -534,7 +650,7 @@ def direct_two(
     """
     if _jit.ENABLED:
         _check(partition)
-        b = FusedBranch(branch)
+        b = branch if type(branch) is FusedBranch else FusedBranch(branch)
         p = partition
         lam = _gains(gains, 2)
         if lam is not None and b != FusedBranch.FUSED:

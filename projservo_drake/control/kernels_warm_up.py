@@ -142,6 +142,8 @@ def _warm(stages) -> None:
     stereo.reconstruct_points(P1, P2, m1, m2, valid, 0.0, 3.0)
     H_bar, ops = kin.forward_and_operators(q_home)
     kinematics.prediction_gate(P1, P2, M, H_bar, M, valid, 625.0)
+    direct.generator_inputs(kin, M, valid, valid, q_home, P1=P1, P2=P2, M_home=M, on_face=valid,
+                            gate2=625.0)  # fmt: skip
     J = kinematics.point_jacobians(ops, M)
     kinematics.image_jacobians(P1, M, J)
     rows, e, _ = kinematics.stereo_image_rows(H_bar, ops, M, P1, P2, m1, m2, m1, m2, valid, valid)

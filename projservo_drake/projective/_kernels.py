@@ -1326,6 +1326,63 @@ def fused_rotation(theta_r, theta_p, q_r, H_r, q_p, H_p, ops_q, rank_rtol):
     return x, Hf, ts, code
 
 
+@kernel(**_NP)
+def generator_inputs(A, valid, valid_target, q, q_home, H_hat, H_hat2, prismatic, P1, P2, M_home,
+                     on_face, gate, gate2, centre):  # fmt: skip
+    """What the TrajectoryGenerator checks and computes before the partition, in one call.
+
+    The markers used are those valid in both images (valid, valid_target (N,) bool); the input
+    is NaN (code 1) when a used column of A (4, N) or a joint of q (n,) is not finite; then
+    (H̄(q), Ĥ_j|Q) (forward_and_operators with q_home, H_hat, H_hat2, prismatic), and with
+    ``gate`` the prediction gate (prediction_gate, squared gate gate2, px²) drops the markers
+    that miss their prediction H̄ M_home; face: the used markers with on_face (N,) set, in
+    index order; code 2 when fewer than 3 remain or the centre marker (>= 0) is not used.
+    Returns (code, H̄ (4, 4), ops (n, 4, 4), use (N,), face (K,) int64); code 3 when the shapes
+    do not fit (nothing computed: the caller runs the reference).
+    """
+    N = valid.shape[0]
+    n = q_home.shape[0]
+    use = np.empty(N, dtype=np.bool_)
+    face = np.empty(0, dtype=np.int64)
+    H_bar = np.zeros((4, 4))
+    ops = np.zeros((n, 4, 4))
+    shapes = A.shape[0] == 4 and A.shape[1] == N and valid_target.shape[0] == N
+    shapes = shapes and on_face.shape[0] == N and q.shape[0] == n and centre < N
+    shapes = shapes and M_home.shape[0] == 4 and M_home.shape[1] == N and H_hat.shape[0] == n
+    if not shapes:
+        return 3, H_bar, ops, use, face
+    finite = True
+    for k in range(N):
+        use[k] = valid[k] and valid_target[k]
+        if use[k]:
+            for r in range(4):
+                if not math.isfinite(A[r, k]):
+                    finite = False
+    for j in range(n):
+        if not math.isfinite(q[j]):
+            finite = False
+    if not finite:
+        return 1, H_bar, ops, use, face
+    H_bar, ops = forward_and_operators(q, q_home, H_hat, H_hat2, prismatic)
+    if gate:
+        use, ok = prediction_gate(P1, P2, A, H_bar, M_home, use, gate2)
+        if not ok:
+            return 3, H_bar, ops, use, face
+    K = 0
+    for k in range(N):
+        if use[k] and on_face[k]:
+            K += 1
+    face = np.empty(K, dtype=np.int64)
+    K = 0
+    for k in range(N):
+        if use[k] and on_face[k]:
+            face[K] = k
+            K += 1
+    if K < 3 or (centre >= 0 and not use[centre]):
+        return 2, H_bar, ops, use, face
+    return 0, H_bar, ops, use, face
+
+
 # --- the generator's stages in one call -------------------------------------------------------
 
 

@@ -90,6 +90,10 @@ class ProjectiveKinematics:
             G = G @ E[j]
         return G
 
+    def kernel_arrays(self) -> tuple:
+        """(q_home, H_hat, Ĥ_j², prismatic): the arrays the compiled kinematics take."""
+        return self.q_home, self.H_hat, self._H_hat2, self.prismatic
+
     def forward_and_operators(self, q) -> tuple[np.ndarray, np.ndarray]:
         """(H̄(q) (4, 4), Ĥ_j|Q (n, 4, 4)) sharing one pass over the chain [10], [25]."""
         if _jit.ENABLED:

@@ -19,15 +19,17 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from projservo_drake.control.direct import (
+    INPUTS_NAN,
+    INPUTS_OK,
     FusedBranch,
+    FusedPartition,
     Reference,
-    fused_partition,
+    generator_inputs,
     guard_fused_rotation,
 )
 from projservo_drake.control.finish import FinishState, finish_step, image_gap_px, nearness
 from projservo_drake.observations import points_size, unpack_points
 from projservo_drake.projective import trajectory as traj
-from projservo_drake.projective.kinematics import prediction_gate
 from projservo_drake.projective.partition import face_side, plane_at_infinity
 from projservo_drake.status import ControllerStatus
 
@@ -144,6 +146,13 @@ class TrajectoryGenerator(LeafSystem):
         needs_guard = config.visibility_coupling or finish is not None
         self._guard_margin = float(config.fused_visibility_margin) if needs_guard else None
         self._target_memo = {}
+        # The partition, the fused rotation, the visibility thresholds and directTWO's guard
+        # in one call (control.direct.FusedPartition).
+        centre = config.centre_marker
+        self._fused = FusedPartition(
+            P1=self._P1, P2=self._P2, optical_centres=self._centres, a_inf=self._a_inf,
+            centre=None if centre < 0 else centre, guard_margin=self._guard_margin,
+        )  # fmt: skip
         self.layout = GuidanceLayout(self._n)
         size = points_size(self._N)
         self._pts = self.DeclareVectorInputPort("points", size)
@@ -204,42 +213,30 @@ class TrajectoryGenerator(LeafSystem):
         feed-forward reference needs.
         """
         t0 = time.perf_counter()
-        use = valid & valid_target
-        if not (np.isfinite(A[:, use]).all() and np.isfinite(q).all()):
-            return Guidance(ControllerStatus.NAN_INPUT)
-        H_bar, ops_q = self._model.kinematics.forward_and_operators(q)
-        if self._gate > 0.0:
-            # A wrong detection that happens to lie on its epipolar line passes the
-            # reconstruction's test; the model's prediction at the measured joints
-            # catches it (the gate allows for the motion during the latency).
-            use = prediction_gate(self._P1, self._P2, A, H_bar, self._M_home, use, self._gate2)
-        on_face = use & self._on_face
-        face = np.flatnonzero(on_face)
         centre = self._cfg.centre_marker
-        if face.shape[0] < 3 or (centre >= 0 and not use[centre]):
+        # The finite check, the kinematics at q and the prediction gate in one call: a wrong
+        # detection that happens to lie on its epipolar line passes the reconstruction's test;
+        # the model's prediction at the measured joints catches it (the gate allows for the
+        # motion during the latency).
+        code, A, H_bar, ops_q, use, face = generator_inputs(
+            self._model.kinematics, A, valid, valid_target, q, P1=self._P1, P2=self._P2,
+            M_home=self._M_home, on_face=self._on_face,
+            gate2=self._gate2 if self._gate > 0.0 else None, centre=centre,
+        )  # fmt: skip
+        if code == INPUTS_NAN:
+            return Guidance(ControllerStatus.NAN_INPUT)
+        if code != INPUTS_OK:
             return Guidance(ControllerStatus.MARKERS_MISSING)
         centre = None if centre < 0 else centre
-        # The partition, the fused rotation, the visibility thresholds and directTWO's guard
-        # in one call (control.direct.fused_partition).
-        part, q_s, _, theta_s, thresholds, guard = fused_partition(
-            A,
-            A_target,
-            face=face,
-            ops_q=ops_q,
-            P1=self._P1,
-            P2=self._P2,
-            optical_centres=self._centres,
-            centre=centre,
-            a_inf=self._a_inf,
-            target=self._target_side(A_target, face, centre),
-            positive_angles=True,
-            guard_margin=self._guard_margin,
+        part, q_s, _, theta_s, thresholds, guard = self._fused(
+            A, A_target, face, ops_q, self._target_side(A_target, face, centre)
         )
         status = _STATUS.get(part.status, ControllerStatus.INTERNAL_ERROR)
         if status != ControllerStatus.OK:
             return Guidance(status, part, ops_q, compute_us=(time.perf_counter() - t0) * 1e6)
         g = Guidance(status, part, ops_q, q_s, theta_s, thresholds, fused_guard=guard)
         if self._finish_schedule is not None:
+            on_face = use & self._on_face
             g.image_gap_px = image_gap_px(self._P1, self._P2, A, A_target, on_face)
         g.compute_us = (time.perf_counter() - t0) * 1e6
         return g

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from projservo_drake.control import classical, direct, finish
 from projservo_drake.control.direct import ControlError, FusedBranch, Reference
 from projservo_drake.projective import _jit
+from projservo_drake.projective.kinematics import ProjectiveKinematics
 from projservo_drake.projective.partition import face_side, partition_reference, plane_at_infinity
 from tests.projective.test_kernels import (
     RTOL,
@@ -239,6 +240,98 @@ def test_fused_partition_equals_the_functions_one_after_the_other(seed, centre, 
         )
         th = lambda g: [g.fused.theta_s0, g.fused.theta_s0_translated]  # noqa: E731
         close(th(k[5]), th(r[5]), spread=deviation(th(rp[5]), th(r[5])))
+
+
+@SETTINGS
+@given(seed=seeds, margin=st.sampled_from([None, 0.2]), centre=st.sampled_from([None, 4]))
+def test_bound_fused_partition_equals_fused_partition(seed, margin, centre):
+    """FusedPartition (the generator's call, constants bound once) is fused_partition."""
+    scene, _, ops, _, (A, As) = _task(seed)
+    ai = plane_at_infinity(ops)
+    const = dict(P1=scene.P1, P2=scene.P2, optical_centres=(scene.O1, scene.O2), a_inf=ai,
+                 centre=centre, guard_margin=margin)  # fmt: skip
+    target = face_side(As, FACE, ai, centre)
+    face = np.asarray(FACE, dtype=np.int64)
+    k = direct.FusedPartition(**const)(np.ascontiguousarray(A), As, face, ops, target)
+    r = direct.fused_partition(
+        A, As, face=FACE, ops_q=ops, target=target, positive_angles=True, **const
+    )
+    assert_same_partition(k[0], r[0])
+    for a, b in zip(k[1:4], r[1:4]):
+        assert (a is None and b is None) or np.array_equal(a, b)
+    assert k[4] == r[4] and k[5] == r[5]
+
+
+def _inputs_task(seed):
+    """The generator's inputs for a random task: markers with NaN, unseen and moved ones."""
+    rng = np.random.default_rng(seed)
+    scene = make_scene(int(rng.integers(1000)))
+    q0 = scene.world.q_home
+    q = q0 + rng.normal(scale=0.3, size=6)
+    kin = ProjectiveKinematics(scene.ops(q0), q0)
+    X = scene.world.marker_points(q)
+    X[:, rng.random(8) < 0.2] += rng.normal(scale=0.03, size=(3, 1))  # moved off the model
+    A = scene.from_euclid(X)
+    A[:, rng.random(8) < 0.1] = np.nan  # NaN columns (used or not)
+    valid, valid_t = rng.random(8) > 0.15, rng.random(8) > 0.1
+    on_face = np.zeros(8, bool)
+    on_face[FACE] = True
+    if rng.random() < 0.1:
+        q[int(rng.integers(6))] = np.nan
+    kw = dict(P1=scene.P1, P2=scene.P2, M_home=scene.points(q0), on_face=on_face)
+    return kin, A, valid, valid_t, q, kw
+
+
+@SETTINGS
+@given(seed=seeds, gate=st.sampled_from([None, 1.0, 400.0]), centre=st.sampled_from([-1, 4, 7]))
+def test_generator_inputs_equal_the_reference(seed, gate, centre):
+    kin, A, valid, valid_t, q, kw = _inputs_task(seed)
+    k = direct.generator_inputs(kin, A, valid, valid_t, q, gate2=gate, centre=centre, **kw)
+    r = direct.generator_inputs_reference(kin, A, valid, valid_t, q, gate2=gate, centre=centre,
+                                          **kw)  # fmt: skip
+    assert k[0] == r[0]
+    np.testing.assert_array_equal(k[1], r[1])  # A, as a C-contiguous array
+    assert k[1].flags.c_contiguous
+    if r[0] == direct.INPUTS_NAN:
+        assert k[2] is k[3] is r[2] is r[3] is None
+        return
+    close(k[2], r[2])
+    close(k[3], r[3])
+    np.testing.assert_array_equal(k[4], r[4])  # use
+    np.testing.assert_array_equal(k[5], r[5])  # face
+    assert k[5].dtype == np.int64
+
+
+def test_generator_inputs_codes():
+    """Each code from a case built for it, on both paths (not just kernel == reference)."""
+    kin, _, _, _, _, kw = _inputs_task(3)
+    scene = make_scene(int(np.random.default_rng(3).integers(1000)))  # _inputs_task's scene
+    A = kw["M_home"]  # the markers at home, as the model predicts them: the gate keeps them all
+    ones = np.ones(8, bool)
+    for f in (direct.generator_inputs, direct.generator_inputs_reference):
+        q = kin.q_home.copy()
+        assert f(kin, A, ones, ones, q, gate2=1.0, **kw)[0] == direct.INPUTS_OK
+        assert list(f(kin, A, ones, ones, q, gate2=1.0, **kw)[5]) == list(FACE)
+        An = A.copy()
+        An[2, 5] = np.nan
+        assert f(kin, An, ones, ones, q, gate2=1.0, **kw)[0] == direct.INPUTS_NAN
+        unseen = ones.copy()
+        unseen[5] = False  # the NaN marker unused: fine
+        assert f(kin, An, unseen, ones, q, gate2=1.0, **kw)[0] == direct.INPUTS_OK
+        assert f(kin, A, ones, ones, q + np.nan, gate2=1.0, **kw)[0] == direct.INPUTS_NAN
+        few = np.zeros(8, bool)
+        few[FACE[:2]] = True
+        assert f(kin, A, few, ones, q, gate2=1.0, **kw)[0] == direct.INPUTS_MISSING
+        no_centre = ones.copy()
+        no_centre[7] = False
+        assert f(kin, A, ones, no_centre, q, gate2=None, centre=7, **kw)[0] == 2
+        # A marker 50 px off its prediction: dropped by a 10 px gate, kept without the gate.
+        X = scene.world.marker_points(kin.q_home)
+        X[:, FACE[0]] += [0.05, 0.0, 0.0]
+        Am = scene.from_euclid(X)
+        use = f(kin, Am, ones, ones, q, gate2=100.0, **kw)[4]
+        assert not use[FACE[0]] and use.sum() == 7
+        assert f(kin, Am, ones, ones, q, gate2=None, **kw)[4].all()
 
 
 def test_fused_partition_of_a_singular_task_stops_at_the_partition():

@@ -96,7 +96,7 @@ def _speed_limit(setup: ControllerSetup, config) -> np.ndarray:
 
 def limit_speed(qdot: np.ndarray, v_max: np.ndarray) -> np.ndarray:
     """Uniform scaling so that |qdot_j| <= v_max_j for all j (direction kept)."""
-    ratio = float(np.max(np.abs(qdot) / v_max))
+    ratio = (np.abs(qdot) / v_max).max()
     return qdot / ratio if ratio > 1.0 else qdot
 
 

@@ -86,7 +86,7 @@ class DirectThree(DirectLaw):
     default_gains = laws.BUILTIN["direct_three"].default_gains
 
     def law(self, g):
-        gains = [self.gains["translation"], self.gains["hinge"], self.gains["planar"]]
+        gains = (self.gains["translation"], self.gains["hinge"], self.gains["planar"])
         ref = None
         if g.reference is not None:
             ref = Reference(g.reference.e_ref[:3], g.reference.de_ref[:3])
@@ -109,7 +109,7 @@ class DirectTwo(DirectLaw):
     uses_fused_guard = True
 
     def law(self, g):
-        gains = [self.gains["translation"], self.gains["rotation"]]
+        gains = (self.gains["translation"], self.gains["rotation"])
         branch = FusedBranch.FUSED if g.guard is None else g.guard.branch
         ref = None
         if g.reference is not None:
