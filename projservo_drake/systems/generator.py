@@ -146,6 +146,7 @@ class TrajectoryGenerator(LeafSystem):
         needs_guard = config.visibility_coupling or finish is not None
         self._guard_margin = float(config.fused_visibility_margin) if needs_guard else None
         self._target_memo = {}
+        self._target_key = self._target_points = None
         # The partition, the fused rotation, the visibility thresholds and directTWO's guard
         # in one call (control.direct.FusedPartition).
         centre = config.centre_marker
@@ -304,7 +305,14 @@ class TrajectoryGenerator(LeafSystem):
     def _inputs(self, context):
         """(A, valid, A_target, valid_target, q, t_capture) of the input ports."""
         A, valid, t_cap = unpack_points(self._pts.Eval(context), self._N)
-        At, valid_t, _ = unpack_points(self._target.Eval(context), self._N)
+        # The target's points, memoized on the port's content (constant over a run).
+        x = self._target.Eval(context)
+        key = x.tobytes()
+        if key != self._target_key:
+            At, valid_t, _ = unpack_points(np.array(x, dtype=float), self._N)
+            At.flags.writeable = valid_t.flags.writeable = False
+            self._target_points, self._target_key = (At, valid_t), key
+        At, valid_t = self._target_points
         return A, valid, At, valid_t, np.asarray(self._q.Eval(context), float), t_cap
 
     def _calc_object(self, context, value):

@@ -149,6 +149,7 @@ class ControllerBlock(LeafSystem):
         size = observation_size(self._N)
         self._obs = self.DeclareVectorInputPort("observations", size)
         self._goal = self.DeclareVectorInputPort("goal_observations", size)
+        self._goal_key, self._goal_memo = None, None
         self._q = self.DeclareVectorInputPort("joint_positions", n)
         self._guidance = None
         if self.needs_generator:
@@ -198,6 +199,17 @@ class ControllerBlock(LeafSystem):
         """Uniform scaling so that |qdot_j| <= v_max_j for all j."""
         return limit_speed(qdot, self._v_max)
 
+    def _goal_observation(self, x):
+        """(unpack_observation of the goal port's vector x, whether its seen pixels are finite),
+        memoized on x's content (the goal images are constant over a run)."""
+        key = x.tobytes()
+        if key != self._goal_key:
+            goal = unpack_observation(np.array(x, dtype=float), self._N)
+            for a in (goal.m1, goal.m2, goal.valid1, goal.valid2):
+                a.flags.writeable = False  # shared by the frames of a run: a law reads it
+            self._goal_memo, self._goal_key = (goal, _finite_observation(goal)), key
+        return self._goal_memo
+
     def _update(self, context, discrete_state):
         t0 = time.perf_counter()
         n = self._n
@@ -207,17 +219,13 @@ class ControllerBlock(LeafSystem):
             out.set_value(np.concatenate([np.zeros(n), x[n : n + 1], [0.0], [1.0]]))
             return
         obs = unpack_observation(self._obs.Eval(context), self._N)
-        goal = unpack_observation(self._goal.Eval(context), self._N)
+        goal, goal_finite = self._goal_observation(self._goal.Eval(context))
         q = np.asarray(self._q.Eval(context), float)
         status = ControllerStatus.OK
         qdot = np.zeros(n)
         if obs.t_capture < 0:
             status = ControllerStatus.NO_OBSERVATION
-        elif (
-            not _finite_observation(obs)
-            or not _finite_observation(goal)
-            or not np.all(np.isfinite(q))
-        ):
+        elif not (goal_finite and _finite_observation(obs) and np.isfinite(q).all()):
             status = ControllerStatus.NAN_INPUT
         else:
             try:
