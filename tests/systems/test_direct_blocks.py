@@ -151,3 +151,50 @@ def test_direct_two_equals_direct_three_for_small_rotations(bench):
     _, c3, _ = _step(d3, obs, goal, q0, g)
     assert np.linalg.norm(c2) > 0
     np.testing.assert_allclose(c2, c3, atol=0.02 * np.linalg.norm(c3))
+
+
+def test_a_goal_that_changes_between_updates_is_read_anew(bench):
+    """The block memoizes the unpacked goal on its content: a new goal (or a NaN in one) is
+    seen at the next update, as by a fresh block."""
+    from projservo_drake.systems.controllers.projective_image import StackedPinv
+
+    s, model, obs_at, setup, _ = bench
+    q0 = np.radians(s.task.start_q_deg)
+    obs = obs_at(q0)
+    goals = [obs_at(q0 + np.radians(d)) for d in ([0, 0, 0, 10, -10, 15], [5, 0, 0, 0, 0, -20])]
+    block = _block(StackedPinv, setup, s)
+    for goal in goals + goals[:1]:
+        c = block.CreateDefaultContext()
+        for name, v in (
+            ("observations", obs),
+            ("goal_observations", goal),
+            ("joint_positions", q0),
+        ):
+            block.GetInputPort(name).FixValue(c, v)
+        cmd = block.GetOutputPort("joint_velocity_command").Eval(_updated(block, c))
+        fresh = _block(StackedPinv, setup, s)
+        c2 = fresh.CreateDefaultContext()
+        for name, v in (
+            ("observations", obs),
+            ("goal_observations", goal),
+            ("joint_positions", q0),
+        ):
+            fresh.GetInputPort(name).FixValue(c2, v)
+        np.testing.assert_array_equal(
+            cmd, fresh.GetOutputPort("joint_velocity_command").Eval(_updated(fresh, c2))
+        )
+        assert np.linalg.norm(cmd) > 0
+    bad = goals[1].copy()
+    bad[3] = np.nan  # a seen pixel of camera 1
+    c = block.CreateDefaultContext()
+    for name, v in (("observations", obs), ("goal_observations", bad), ("joint_positions", q0)):
+        block.GetInputPort(name).FixValue(c, v)
+    c = _updated(block, c)
+    assert ControllerStatus(int(block.GetOutputPort("status").Eval(c)[0])) == (
+        ControllerStatus.NAN_INPUT
+    )
+
+
+def _updated(block, ctx):
+    ctx.SetDiscreteState(block.EvalUniquePeriodicDiscreteUpdate(ctx))
+    return ctx
