@@ -338,35 +338,36 @@ class TrajectoryGenerator(LeafSystem):
         value.set_value(g)
 
     def _guidance_vector(self, context, g) -> np.ndarray:
-        L = self.layout.slices
-        y = np.zeros(self.layout.size)
-        y[L["status"]] = float(g.status)
-        y[L["t_capture"]] = self._pts.Eval(context)[5 * self._N]  # unpack_points' t_capture
-        y[L["compute_us"]] = g.compute_us
+        """The logged ``guidance`` vector of g (GuidanceLayout's order), built as one list."""
+        n = self._n
         p = g.partition
+        t_capture = self._pts.Eval(context)[5 * self._N]  # unpack_points' t_capture
         if p is not None and g.status == ControllerStatus.OK:
-            y[L["errors"]] = [p.tau, p.theta_r, p.theta_p, g.theta_s]
-            y[L["q_t"]] = p.translation.q_hat
-            y[L["q_r"]] = p.hinge.q_hat
-            y[L["q_p"]] = p.planar.q_hat
-            y[L["q_s"]] = g.q_s
             th = g.thresholds
-            y[L["thresholds"]] = [_clip9(th.tau0), _clip9(th.theta0_minus), _clip9(th.theta0_plus)]
+            y = [float(g.status), p.tau, p.theta_r, p.theta_p, g.theta_s]
+            y += p.translation.q_hat.tolist()
+            y += p.hinge.q_hat.tolist()
+            y += p.planar.q_hat.tolist()
+            y += g.q_s.tolist()
+            y += (_clip9(th.tau0), _clip9(th.theta0_minus), _clip9(th.theta0_plus))
+        else:
+            y = [float(g.status)] + [0.0] * (4 + 4 * n + 3)
         if g.reference is not None:
-            y[L["e_ref"]] = g.reference.e_ref
-            y[L["de_ref"]] = g.reference.de_ref
-        y[L["guard"]] = -1.0
+            y += g.reference.e_ref.tolist()
+            y += g.reference.de_ref.tolist()
+        else:
+            y += _ZEROS8
+        y += (t_capture, g.compute_us)
         if g.guard is not None:
             f = g.guard.fused
-            y[L["guard"]] = [
-                float(g.guard.branch),
-                _clip9(f.theta_s0),
-                _clip9(f.theta_s0_translated),
-            ]
-        y[L["finish"]] = [-1.0, 0.0, 1e9]
+            y += (float(g.guard.branch), _clip9(f.theta_s0), _clip9(f.theta_s0_translated))
+        else:
+            y += (-1.0, -1.0, -1.0)
         if g.finish is not None:
-            y[L["finish"]] = [g.finish.weight, float(g.finish.engaged), min(g.near, 1e9)]
-        return y
+            y += (g.finish.weight, float(g.finish.engaged), min(g.near, 1e9))
+        else:
+            y += (-1.0, 0.0, 1e9)
+        return np.array(y)
 
     # -- the reference latch ------------------------------------------------------------
     def _update(self, context, discrete_state):
@@ -390,6 +391,9 @@ class TrajectoryGenerator(LeafSystem):
         e0 = [p.tau, p.theta_r, p.theta_p, g.theta_s]
         out = np.array([1.0, context.get_time(), *e0, *plateaus])
         discrete_state.get_mutable_vector(self._latch).set_value(out)
+
+
+_ZEROS8 = (0.0,) * 8
 
 
 def _clip9(x: float) -> float:
