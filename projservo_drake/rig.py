@@ -179,18 +179,19 @@ class MarkerProjection:
     def __init__(self, cameras, p_TM):
         self.stacked = cameras if isinstance(cameras, StackedCameras) else StackedCameras(cameras)
         self.p_TM = np.asarray(p_TM, float)
-        self._key = None
-        self._value = None
+        self._last = (None, None)  # (pose bytes, result): one attribute, replaced at once
 
     def __call__(self, X_WT: np.ndarray):
         key = X_WT.tobytes()
-        if key != self._key:
+        last_key, value = self._last
+        if key != last_key:
             p_W = X_WT[:3, :3] @ self.p_TM + X_WT[:3, 3:4]
             uv, depth = self.stacked.project(p_W)
             for a in (p_W, uv, depth):
                 a.flags.writeable = False
-            self._key, self._value = key, (p_W, uv, depth)
-        return self._value
+            value = (p_W, uv, depth)
+            self._last = (key, value)
+        return value
 
 
 def make_rig(

@@ -127,7 +127,7 @@ class GroundTruthMonitor(LeafSystem):
         if tuple(self.layout.slices) != _FIELDS:
             raise AssertionError("MonitorLayout and GroundTruthMonitor._calc_sample disagree")
         self._n_markers = tool.n_markers
-        self._errors_key, self._errors = None, None  # _errors_of's last pose
+        self._last_errors = (None, None)  # _errors_of's last pose and its errors
         self._tol = (image_tol_px, marker_tol_m, hold_s)
         self._stop = stop_when_converged
         self._poses = self.DeclareAbstractInputPort(
@@ -203,14 +203,16 @@ class GroundTruthMonitor(LeafSystem):
         """marker_error_m and image_error_px of the markers ``p`` (3, N), pixels ``uv`` at
         tool pose X_WT; the last pose's kept (the convergence update asks for them again)."""
         key = X_WT.tobytes()
-        if key != self._errors_key:
+        last_key, errors = self._last_errors
+        if key != last_key:
             d = p - self._goal_p
             e = uv - self._goal_px2
             img_err = np.sqrt((e * e).sum(axis=1)).ravel()
             if not math.isfinite(img_err.sum()):  # (a shortcut: nan_to_num keeps finite values)
                 img_err = np.nan_to_num(img_err, nan=1e6, posinf=1e6)
-            self._errors_key, self._errors = key, (np.sqrt((d * d).sum(axis=0)), img_err)
-        return self._errors
+            errors = (np.sqrt((d * d).sum(axis=0)), img_err)
+            self._last_errors = (key, errors)  # one attribute, replaced at once
+        return errors
 
     def _centre_deviation(self, centre) -> float:
         """point_segment_distance(centre, c0, c1), the segment's constants computed once."""
