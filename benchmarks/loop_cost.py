@@ -12,7 +12,10 @@ scenario's, no stop at convergence):
 and reports ``python_share``, the Python blocks' part of the dynamic run's wall time,
 ``1 - wall(plant only) / wall(dynamic)``. Each figure is the median of ``--repeat`` runs
 (after one warm-up run that also fills the model cache). Prints a table; with ``--json``
-the last line is one JSON object with those four keys and the absolute wall times.
+the last line is one JSON object with those four keys, the absolute wall times, the same per
+sensor frame (``us_per_frame_kinematic``, ``python_us_per_frame_dynamic``: the dynamic run's
+wall time beyond the plant's) and the machine's load average before and after
+(``load_avg``: timings on a shared machine are only comparable at a similar load).
 
     python benchmarks/loop_cost.py [--scenario diagrams/roll180.yaml] [--repeat 3] [--json]
 """
@@ -87,6 +90,7 @@ def main(argv=None) -> int:
     dynamic = load_scenario(args.scenario, overrides=overrides)
     kinematic = load_scenario(args.scenario, overrides=[*overrides, "arm_interface.kind=kinematic"])
     model, _ = projective_model_for(dynamic)
+    load_before = os.getloadavg()[0]
     _loop_wall(kinematic, model)  # warm-up: imports, caches
     walls = {"dynamic": [], "kinematic": [], "plant_only": []}
     for _ in range(max(1, args.repeat)):
@@ -95,6 +99,7 @@ def main(argv=None) -> int:
         walls["plant_only"].append(_plant_only_wall(dynamic))
     med = {k: statistics.median(v) for k, v in walls.items()}
     T = dynamic.duration_s
+    frames = round(T * dynamic.sensor.rate_hz)
     result = {
         "realtime_factor_dynamic": T / med["dynamic"],
         "realtime_factor_kinematic": T / med["kinematic"],
@@ -104,6 +109,10 @@ def main(argv=None) -> int:
         "wall_s_kinematic": med["kinematic"],
         "wall_s_plant_only": med["plant_only"],
         "sim_time_s": T,
+        "frames": frames,
+        "us_per_frame_kinematic": med["kinematic"] / frames * 1e6,
+        "python_us_per_frame_dynamic": (med["dynamic"] - med["plant_only"]) / frames * 1e6,
+        "load_avg": [load_before, os.getloadavg()[0]],
         "law": dynamic.controller.name,
     }
     print(f"{'loop':<22} {'wall (s)':>9} {'realtime factor':>16}")
@@ -114,7 +123,12 @@ def main(argv=None) -> int:
     ):
         print(f"{label:<22} {med[key]:>9.3f} {T / med[key]:>16.1f}")
     print(f"python share of the dynamic run: {result['python_share']:.2f}")
+    print(
+        f"per frame ({frames} frames): kinematic {result['us_per_frame_kinematic']:.0f} us, "
+        f"dynamic beyond the plant {result['python_us_per_frame_dynamic']:.0f} us"
+    )
     print(f"law {result['law']}, {T:g} s simulated, median of {max(1, args.repeat)} runs")
+    print(f"load average {result['load_avg'][0]:.2f} before, {result['load_avg'][1]:.2f} after")
     if args.json:
         print(json.dumps(result))
     return 0
