@@ -10,8 +10,10 @@ scenario's, no stop at convergence):
   Python block: ``plant_only_realtime_factor``;
 
 and reports ``python_share``, the Python blocks' part of the dynamic run's wall time,
-``1 - wall(plant only) / wall(dynamic)``. Each figure is the median of ``--repeat`` runs
-(after one warm-up run that also fills the model cache). Prints a table; with ``--json``
+``1 - wall(plant only) / wall(dynamic)``, the median over the repeats of that ratio of two runs
+made back to back (so that a change of the machine's speed between repeats, on a shared
+machine, cancels). Each other figure is the median of ``--repeat`` runs (after one warm-up
+run that also fills the model cache). Prints a table; with ``--json``
 the last line is one JSON object with those four keys, the absolute wall times, the same per
 sensor frame (``us_per_frame_kinematic``, ``python_us_per_frame_dynamic``: the dynamic run's
 wall time beyond the plant's) and the machine's load average before and after
@@ -95,8 +97,8 @@ def main(argv=None) -> int:
     walls = {"dynamic": [], "kinematic": [], "plant_only": []}
     for _ in range(max(1, args.repeat)):
         walls["dynamic"].append(_loop_wall(dynamic, model))
+        walls["plant_only"].append(_plant_only_wall(dynamic))  # right after its pair
         walls["kinematic"].append(_loop_wall(kinematic, model))
-        walls["plant_only"].append(_plant_only_wall(dynamic))
     med = {k: statistics.median(v) for k, v in walls.items()}
     T = dynamic.duration_s
     frames = round(T * dynamic.sensor.rate_hz)
@@ -104,7 +106,9 @@ def main(argv=None) -> int:
         "realtime_factor_dynamic": T / med["dynamic"],
         "realtime_factor_kinematic": T / med["kinematic"],
         "plant_only_realtime_factor": T / med["plant_only"],
-        "python_share": 1.0 - med["plant_only"] / med["dynamic"],
+        "python_share": statistics.median(
+            1.0 - p / d for p, d in zip(walls["plant_only"], walls["dynamic"])
+        ),
         "wall_s_dynamic": med["dynamic"],
         "wall_s_kinematic": med["kinematic"],
         "wall_s_plant_only": med["plant_only"],
