@@ -148,7 +148,9 @@ class StackedCameras:
         self.p_WC = np.stack([cam.p_WC for cam in self.cameras])  # (k, 3)
         self._K2 = np.stack([cam.K[:2, :2] for cam in self.cameras])  # (k, 2, 2)
         self._k2 = np.stack([cam.K[:2, 2:3] for cam in self.cameras])  # (k, 2, 1)
-        self._bounds = np.array([[[c.width - 1], [c.height - 1]] for c in self.cameras], float)
+        # (k, 2, 1): the largest pixel coordinates inside each image (width - 1, height - 1)
+        self.bounds = np.array([[[c.width - 1], [c.height - 1]] for c in self.cameras], float)
+        self._bounds = self.bounds
 
     def project(self, p_W) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (k, 2, N) and depths (k, N) of world points ``p_W`` (3, N)."""

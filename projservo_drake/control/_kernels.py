@@ -96,3 +96,114 @@ def image_gap(P1, P2, A, At, use):
             if worst == worst and (d2 > worst or d2 != d2):
                 worst = d2
     return math.sqrt(worst)
+
+
+@kernel(error_model="numpy")
+def truth_sample(X_WT, p, uv, depth, state, command, status, goal_p, goal_px, X_TF, p_WC, bounds,
+                 c0, c01, c01_L2):  # fmt: skip
+    """The ground-truth monitor's sample: control.monitor_math.truth_sample_reference in one
+    call (its arguments, the TruthConstants' fields spelled out). An empty array when the
+    shapes do not fit (the caller runs the reference)."""
+    N = p.shape[1]
+    k = uv.shape[0]
+    n = command.shape[0]
+    shapes = p.shape[0] == 3 and uv.shape[1] == 2 and uv.shape[2] == N and depth.shape[0] == k
+    shapes = shapes and depth.shape[1] == N and state.shape[0] == 2 * n and status.shape[0] == 2
+    shapes = shapes and goal_p.shape[0] == 3 and goal_p.shape[1] == N and goal_px.shape[0] == k
+    shapes = shapes and goal_px.shape[2] == N and p_WC.shape[0] == k and bounds.shape[0] == k
+    shapes = shapes and X_WT.shape[0] == 4 and X_WT.shape[1] == 4
+    if not shapes:
+        return np.empty(0)
+    y = np.empty(N + k * N + 2 * k + 1 + 3 * n + 3 + 9 + 1 + 2 * k * N + 2)
+    i = 0
+    for m in range(N):  # marker_error_m
+        a = p[0, m] - goal_p[0, m]
+        b = p[1, m] - goal_p[1, m]
+        c = p[2, m] - goal_p[2, m]
+        y[i] = math.sqrt(a * a + b * b + c * c)
+        i += 1
+    for cam in range(k):  # image_error_px
+        for m in range(N):
+            a = uv[cam, 0, m] - goal_px[cam, 0, m]
+            b = uv[cam, 1, m] - goal_px[cam, 1, m]
+            e = math.sqrt(a * a + b * b)
+            y[i] = e if e <= 1.7976931348623157e308 else 1e6  # NaN and inf: 1e6
+            i += 1
+    # The face frame X_WT X_TF: its z axis (the normal) and origin (the centre).
+    nz = np.empty(3)
+    ce = np.empty(3)
+    for r in range(3):
+        nz[r] = X_WT[r, 0] * X_TF[0, 2] + X_WT[r, 1] * X_TF[1, 2] + X_WT[r, 2] * X_TF[2, 2]
+        nz[r] += X_WT[r, 3] * X_TF[3, 2]
+        ce[r] = X_WT[r, 0] * X_TF[0, 3] + X_WT[r, 1] * X_TF[1, 3] + X_WT[r, 2] * X_TF[2, 3]
+        ce[r] += X_WT[r, 3] * X_TF[3, 3]
+    for cam in range(k):  # visibility_cosine
+        a = p_WC[cam, 0] - ce[0]
+        b = p_WC[cam, 1] - ce[1]
+        c = p_WC[cam, 2] - ce[2]
+        y[i] = (a * nz[0] + b * nz[1] + c * nz[2]) / math.sqrt(a * a + b * b + c * c)
+        i += 1
+    for cam in range(k):  # out_of_image
+        out = 0
+        for m in range(N):
+            u, v = uv[cam, 0, m], uv[cam, 1, m]
+            inside = depth[cam, m] > 0.0 and u >= 0.0 and v >= 0.0
+            inside = inside and u <= bounds[cam, 0, 0] and v <= bounds[cam, 1, 0]
+            if not inside:
+                out += 1
+        y[i] = out
+        i += 1
+    finite = True
+    for j in range(n):
+        if not math.isfinite(command[j]):
+            finite = False
+    y[i] = 0.0 if finite else 1.0  # nan_command
+    i += 1
+    for j in range(n):  # joint_speed
+        y[i] = abs(state[n + j])
+        i += 1
+    for j in range(n):  # q
+        y[i] = state[j]
+        i += 1
+    for j in range(n):  # command (np.nan_to_num's values when not finite)
+        c = command[j]
+        if c != c:
+            c = 0.0
+        elif c > 1.7976931348623157e308:
+            c = 1.7976931348623157e308
+        elif c < -1.7976931348623157e308:
+            c = -1.7976931348623157e308
+        y[i] = c
+        i += 1
+    for r in range(3):  # centre
+        y[i] = ce[r]
+        i += 1
+    for r in range(3):  # tool_rotation, row-major
+        for c in range(3):
+            y[i] = X_WT[r, c]
+            i += 1
+    # centre_deviation_m: the distance of the centre to the segment c0 -> c0 + c01.
+    s = 0.0
+    if c01_L2 >= 1e-12:
+        s = (ce[0] - c0[0]) * c01[0] + (ce[1] - c0[1]) * c01[1] + (ce[2] - c0[2]) * c01[2]
+        s = min(max(s / c01_L2, 0.0), 1.0)
+    a = ce[0] - (c0[0] + s * c01[0])
+    b = ce[1] - (c0[1] + s * c01[1])
+    c = ce[2] - (c0[2] + s * c01[2])
+    y[i] = math.sqrt(a * a + b * b + c * c)
+    i += 1
+    for cam in range(k):  # true_px (np.nan_to_num(nan=-1e6)'s values)
+        for r in range(2):
+            for m in range(N):
+                u = uv[cam, r, m]
+                if u != u:
+                    u = -1e6
+                elif u > 1.7976931348623157e308:
+                    u = 1.7976931348623157e308
+                elif u < -1.7976931348623157e308:
+                    u = -1.7976931348623157e308
+                y[i] = u
+                i += 1
+    y[i] = status[0]
+    y[i + 1] = status[1]
+    return y

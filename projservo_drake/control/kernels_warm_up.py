@@ -88,7 +88,7 @@ def _spawn(stage: str):
 
 def _warm(stages) -> None:
     """Run the named stages of the warm-up (STAGES) once each."""
-    from projservo_drake.control import classical, direct, finish
+    from projservo_drake.control import classical, direct, finish, monitor_math
     from projservo_drake.projective import (
         kinematics,
         lie,
@@ -149,6 +149,17 @@ def _warm(stages) -> None:
     rows, e, _ = kinematics.stereo_image_rows(H_bar, ops, M, P1, P2, m1, m2, m1, m2, valid, valid)
     classical.pinv_solve(rows, e)
     finish.image_gap_px(P1, P2, M, M_goal, valid)
+    # The monitor's sample, with the arguments the loop passes: the projection read-only.
+    uv = np.stack((m1, m2))
+    p_W, depth = X.copy(), np.full((2, 8), 3.0)
+    for a in (p_W, uv, depth):
+        a.flags.writeable = False
+    const = monitor_math.TruthConstants(goal_p=X, goal_px=np.stack((m1, m2)), X_TF=np.eye(4),
+                                        p_WC=np.array([[-0.15, 0, 3], [0.15, 0, 3]]),
+                                        bounds=np.array([[[639.0], [479.0]]] * 2),
+                                        c0=np.zeros(3), c1=np.ones(3))  # fmt: skip
+    monitor_math.truth_sample(np.eye(4), p_W, uv, depth, np.zeros(12), np.zeros(6),
+                              np.zeros(2), const)  # fmt: skip
     # The structure fit (upgrade: this Euclidean frame), as the reconstruction and the tests
     # call it: the points vector and the fit with a scalar and a per-pixel sigma.
     S = structure_fit.MarkerStructure(P1=P1, P2=P2, M_home=M, upgrade=np.eye(4))

@@ -11,6 +11,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from projservo_drake.control.monitor_math import TruthConstants, truth_sample
 from projservo_drake.rig import MarkerProjection
 from projservo_drake.world import ToolGeometry, face_normal_and_centre, marker_positions
 
@@ -124,6 +125,13 @@ class GroundTruthMonitor(LeafSystem):
         self._c01 = self._c1 - self._c0
         self._c01_L2 = float(self._c01 @ self._c01)
         self._X_TF = tool.X_TF
+        stacked = self._stacked
+        self._truth = TruthConstants(
+            goal_p=self._goal_p, goal_px=self._goal_px2, X_TF=tool.X_TF, p_WC=stacked.p_WC,
+            bounds=stacked.bounds, c0=self._c0, c1=self._c1,
+        )  # fmt: skip
+        self._sl_marker = self.layout.slices["marker_error_m"]
+        self._sl_image = self.layout.slices["image_error_px"]
         if tuple(self.layout.slices) != _FIELDS:
             raise AssertionError("MonitorLayout and GroundTruthMonitor._calc_sample disagree")
         self._n_markers = tool.n_markers
@@ -162,41 +170,21 @@ class GroundTruthMonitor(LeafSystem):
         return p, marker_err, np.concatenate(img_err), px, out
 
     def _calc_sample(self, context, output):
-        # The quantities of _errors and face_normal_and_centre, both cameras in one go (the
-        # projection shared with the sensor), concatenated in the layout's order (_FIELDS).
+        # One call (control.monitor_math.truth_sample) on the projection shared with the sensor.
         X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
-        x = self._state_in.Eval(context)
-        cmd = self._cmd_in.Eval(context)
-        status = self._status_in.Eval(context)
-        n = self._n
-        stacked = self._stacked
         p, uv, depth = self._projection(X_WT)  # (3, N), (2 cams, 2, N), (2, N)
-        marker_err, img_err = self._errors_of(X_WT, p, uv)
-        X_WF = X_WT @ self._X_TF
-        normal, centre = X_WF[:3, 2], X_WF[:3, 3]
-        dc = stacked.p_WC - centre  # (2, 3)
-        finite_cmd = bool(np.isfinite(cmd).all())
-        true_px = uv.ravel()
-        if not math.isfinite(true_px.sum()):  # (a shortcut: nan_to_num keeps finite values)
-            true_px = np.nan_to_num(true_px, nan=-1e6)
-        y = np.concatenate(
-            (
-                marker_err,
-                img_err,
-                (dc @ normal) / np.sqrt((dc * dc).sum(axis=1)),  # visibility_cosine
-                self._n_markers - stacked.in_image(uv, depth).sum(axis=1),  # out_of_image
-                (float(not finite_cmd),),  # nan_command
-                np.abs(x[n:]),  # joint_speed
-                x[:n],  # q
-                cmd if finite_cmd else np.nan_to_num(cmd),  # command
-                centre,
-                X_WT[:3, :3].ravel(),  # tool_rotation
-                (self._centre_deviation(centre),),  # centre_deviation_m
-                true_px,
-                status,  # controller_status, controller_step_us
-            ),
-            dtype=float,
+        y = truth_sample(
+            X_WT,
+            p,
+            uv,
+            depth,
+            self._state_in.Eval(context),
+            self._cmd_in.Eval(context),
+            self._status_in.Eval(context),
+            self._truth,
         )
+        # The convergence update's two errors at this pose (the sample's own slices).
+        self._last_errors = (X_WT.tobytes(), (y[self._sl_marker], y[self._sl_image]))
         output.SetFromVector(y)
 
     def _errors_of(self, X_WT, p, uv):

@@ -455,3 +455,91 @@ def test_warm_up_runs_every_kernel():
     kernels.pop("projservo_drake.projective._kernels.face_side")
     assert len(kernels) >= 15
     assert [name for name, k in kernels.items() if not k.signatures] == []
+
+
+def _truth_case(seed):
+    """A monitor sample's arguments: random pose, markers, pixels with NaN/inf/outside ones."""
+    from scipy.spatial.transform import Rotation
+
+    from projservo_drake.control.monitor_math import TruthConstants
+
+    rng = np.random.default_rng(seed)
+    N, n = int(rng.integers(3, 10)), 6
+    X_WT = np.eye(4)
+    X_WT[:3, :3] = Rotation.random(random_state=rng.integers(2**31)).as_matrix()
+    X_WT[:3, 3] = rng.normal(size=3)
+    p = rng.normal(size=(3, N))
+    uv = rng.uniform(-50, 700, size=(2, 2, N))
+    depth = rng.normal(1.0, 1.0, size=(2, N))
+    for a, bad in ((uv, (np.nan, np.inf, -np.inf)), (depth, (np.nan,))):
+        mask = rng.random(a.shape) < 0.1
+        a[mask] = rng.choice(bad, size=mask.sum())
+    cmd = rng.normal(size=n)
+    if rng.random() < 0.3:
+        cmd[int(rng.integers(n))] = rng.choice([np.nan, np.inf, -np.inf])
+    X_TF = np.eye(4)
+    X_TF[:3, 3] = rng.normal(scale=0.05, size=3)
+    c0 = rng.normal(size=3)
+    c1 = c0 if rng.random() < 0.2 else rng.normal(size=3)  # a zero-length segment too
+    const = TruthConstants(
+        goal_p=rng.normal(size=(3, N)), goal_px=rng.uniform(0, 640, (2, 2, N)), X_TF=X_TF,
+        p_WC=rng.normal(size=(2, 3)) + [0, 0, 3], bounds=np.array([[[639.0], [479.0]]] * 2),
+        c0=c0, c1=c1,
+    )  # fmt: skip
+    for a in (p, uv, depth):
+        a.flags.writeable = False  # as rig.MarkerProjection gives them
+    return X_WT, p, uv, depth, rng.normal(size=2 * n), cmd, rng.normal(size=2), const
+
+
+@SETTINGS
+@given(seed=seeds)
+def test_truth_sample_equals_the_reference(seed):
+    from projservo_drake.control import monitor_math
+
+    args = _truth_case(seed)
+    k = monitor_math.truth_sample(*args)
+    r = monitor_math.truth_sample_reference(*args)
+    assert k.shape == r.shape
+    np.testing.assert_allclose(k, r, rtol=1e-12, atol=1e-12)
+
+
+def test_truth_sample_fields_by_hand():
+    """The sample's fields on a case computed by hand (not by the code under test)."""
+    from projservo_drake.control import monitor_math
+    from projservo_drake.systems.monitor import MonitorLayout
+
+    N = 2
+    X_WT = np.eye(4)
+    X_WT[:3, 3] = [0.0, 0.0, 1.0]  # the tool 1 m up; the face frame is the tool's
+    p = np.array([[0.0, 0.1], [0.0, 0.0], [1.0, 1.0]])
+    uv = np.array([[[100.0, np.nan], [200.0, 5.0]], [[700.0, 10.0], [20.0, 30.0]]])
+    depth = np.array([[1.0, 1.0], [1.0, -1.0]])
+    const = monitor_math.TruthConstants(
+        goal_p=np.array([[0.0, 0.1], [0.0, 0.0], [1.3, 1.0]]),
+        goal_px=np.array([[[103.0, 0.0], [204.0, 5.0]], [[700.0, 10.0], [20.0, 30.0]]]),
+        X_TF=np.eye(4), p_WC=np.array([[0.0, 0.0, 3.0], [3.0, 0.0, 1.0]]),
+        bounds=np.array([[[639.0], [479.0]]] * 2), c0=np.array([1.0, 0.0, 1.0]),
+        c1=np.array([1.0, 0.0, 2.0]),
+    )  # fmt: skip
+    cmd = np.array([0.1, np.nan, 0.0, 0.0, 0.0, 0.0])
+    state = np.arange(12.0) - 6.0
+    for f in (monitor_math.truth_sample, monitor_math.truth_sample_reference):
+        y = MonitorLayout(N, 6).split(
+            f(X_WT, p, uv, depth, state, cmd, np.array([3.0, 7.5]), const)
+        )
+        np.testing.assert_allclose(y["marker_error_m"], [0.3, 0.0], atol=1e-15)
+        np.testing.assert_allclose(y["image_error_px"], [5.0, 1e6, 0.0, 0.0])
+        # Camera 1 straight above the face (cos 1), camera 2 level with it (cos 0).
+        np.testing.assert_allclose(y["visibility_cosine"], [1.0, 0.0], atol=1e-15)
+        # Camera 1: the NaN pixel is out; camera 2: u = 700 > 639 and a depth < 0.
+        np.testing.assert_array_equal(y["out_of_image"], [1, 2])
+        assert y["nan_command"][0] == 1.0
+        np.testing.assert_array_equal(y["command"], [0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+        np.testing.assert_array_equal(y["q"], state[:6])
+        np.testing.assert_array_equal(y["joint_speed"], np.abs(state[6:]))
+        np.testing.assert_array_equal(y["centre"], [0.0, 0.0, 1.0])
+        np.testing.assert_array_equal(y["tool_rotation"], np.eye(3).ravel())
+        assert y["centre_deviation_m"][0] == pytest.approx(1.0)  # to the segment's end c0
+        assert y["true_px"][1] == -1e6 and y["true_px"][0] == 100.0
+        np.testing.assert_array_equal(y["controller_status"], [3.0])
+        np.testing.assert_array_equal(y["controller_step_us"], [7.5])
