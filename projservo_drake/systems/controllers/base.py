@@ -28,6 +28,7 @@ Constructor: ``Block(setup=ControllerSetup, config=ControllerConfig)``.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -225,7 +226,7 @@ class ControllerBlock(LeafSystem):
         qdot = np.zeros(n)
         if obs.t_capture < 0:
             status = ControllerStatus.NO_OBSERVATION
-        elif not (goal_finite and _finite_observation(obs) and np.isfinite(q).all()):
+        elif not (goal_finite and _finite_observation(obs) and _finite(q)):
             status = ControllerStatus.NAN_INPUT
         else:
             try:
@@ -248,6 +249,9 @@ class ControllerBlock(LeafSystem):
 def _command(system, context, raw, n: int):
     """The law's result as a finite float (n,) command, or None (after one line on stderr
     saying what was wrong when it is not merely non-finite: a shape, None, complex values)."""
+    if type(raw) is np.ndarray and raw.dtype == np.float64 and raw.shape == (n,):
+        if _finite(raw):
+            return raw
     problem = None
     if raw is None:
         problem = "None"
@@ -287,7 +291,16 @@ def report_law_exception(system, t: float, e: Exception) -> None:
         traceback.print_exception(e, file=sys.stderr)
 
 
+def _finite(x: np.ndarray) -> bool:
+    """np.isfinite(x).all(), one reduction when it is (the sum of finite values may overflow:
+    then the elementwise test)."""
+    return math.isfinite(x.sum()) or bool(np.isfinite(x).all())
+
+
 def _finite_observation(obs: StereoObservation) -> bool:
+    """Whether the pixels of the seen markers are finite."""
+    if math.isfinite(obs.m1.sum()) and math.isfinite(obs.m2.sum()):  # (the usual case)
+        return True
     return bool(
         np.all(np.isfinite(obs.m1[:, obs.valid1])) and np.all(np.isfinite(obs.m2[:, obs.valid2]))
     )
