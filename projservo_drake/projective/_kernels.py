@@ -43,6 +43,12 @@ from projservo_drake.projective._jit import kernel
 
 _PY = {"error_model": "python"}
 _NP = {"error_model": "numpy"}
+# The helpers (a leading underscore) are called by kernels only, never from Python: compiled
+# without the Python and C wrappers that a kernel called from Python needs (about a third of a
+# small helper's compile time, and less code for every kernel that links it in).
+_INNER = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+_PY_IN = dict(_PY, **_INNER)
+_NP_IN = dict(_NP, **_INNER)
 
 # Mechanism status codes, in the order of partition._STATUS_NAMES.
 OK, NOT_REACHABLE, SINGULAR, DEGENERATE = 0, 1, 2, 3
@@ -54,17 +60,17 @@ _TWO_PI = 2.0 * math.pi
 # --- scalar and 4-vector helpers ------------------------------------------------------------
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _pymax(a, b):
     return b if b > a else a
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _pymin(a, b):
     return b if b < a else a
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _ndiv(a, b):
     """a / b with numpy's semantics (inf or NaN for b == 0, no exception)."""
     if b == 0.0:
@@ -74,7 +80,7 @@ def _ndiv(a, b):
     return a / b
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _dot(x, y):
     acc = 0.0
     for i in range(x.shape[0]):
@@ -82,7 +88,7 @@ def _dot(x, y):
     return acc
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _mv(H, x, out):
     """out = H x (the order of projective._floats.mat_vec)."""
     for i in range(H.shape[0]):
@@ -92,7 +98,7 @@ def _mv(H, x, out):
         out[i] = acc
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _vm(x, H, out):
     """out = x^T H (projective._floats.vec_mat)."""
     for j in range(H.shape[1]):
@@ -102,7 +108,7 @@ def _vm(x, H, out):
         out[j] = acc
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _mm(A, B, out):
     """out = A B (out distinct from A and B)."""
     for r in range(A.shape[0]):
@@ -113,20 +119,20 @@ def _mm(A, B, out):
             out[r, c] = acc
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _copy(x, out):
     for i in range(x.shape[0]):
         out[i] = x[i]
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _eye(out):
     for r in range(out.shape[0]):
         for c in range(out.shape[1]):
             out[r, c] = 1.0 if r == c else 0.0
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _rotation_exp(s, c1, H, H2, out):
     """out = I + s Ĥ + c1 Ĥ² (lie.rotation_exp with s = sin θ, c1 = 1 - cos θ) [8]."""
     for r in range(4):
@@ -134,7 +140,7 @@ def _rotation_exp(s, c1, H, H2, out):
             out[r, c] = (1.0 if r == c else 0.0) + s * H[r, c] + c1 * H2[r, c]
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _gcross(x, y, z, out):
     """Generalized cross product of three 4-vectors (partition._gcross_l)."""
     m01 = y[0] * z[1] - y[1] * z[0]
@@ -149,7 +155,7 @@ def _gcross(x, y, z, out):
     out[3] = x[0] * m12 - x[1] * m02 + x[2] * m01
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _unit(x):
     """x / |x| in place (partition._unit_l)."""
     k = 1.0 / math.sqrt(_dot(x, x))
@@ -160,7 +166,7 @@ def _unit(x):
 # --- small dense linear algebra -------------------------------------------------------------
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _eigh(G, w, V):
     """Eigenvalues w (ascending) and eigenvectors V (columns) of a small symmetric G (kept).
 
@@ -295,7 +301,7 @@ def _eigh(G, w, V):
     return True
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _svd_columns(A, V):
     """One-sided Jacobi (Hestenes) in place: A (m, n) becomes A V with orthogonal columns.
 
@@ -394,7 +400,7 @@ def pinv_solve(J, e, rcond):
     return x, finite
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _qr_lstsq(W, y):
     """Least squares ``min |W x - y|`` by Householder QR (LAPACK's dgels): (x (n,), |R_jj| (n,)).
 
@@ -450,7 +456,7 @@ def _qr_lstsq(W, y):
 # --- triangulation (stereo.triangulate_linear) ------------------------------------------------
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _null_vector(A, LU, v):
     """v = the right singular vector of the 4 x 4 A's smallest singular value, by inverse
     iteration: (A^T A)^-1 = A^-1 A^-T with one LU of A (partial pivoting), as accurate as an SVD
@@ -518,7 +524,7 @@ def _null_vector(A, LU, v):
     return False
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _triangulate_point(P1, P2, u1, v1, u2, v2, X, k, A, G, V, w, v, x1, x2):
     """X[:, k] = the oriented unit DLT point of pixels (u1, v1), (u2, v2); returns the larger
     reprojection miss of the two cameras, px (NaN propagates as np.max's). A, G, V (4, 4), w, v
@@ -654,7 +660,7 @@ def point_jacobians(ops_q, M):
     return J
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _image_rows_of(P, M, JM, out, row):
     """out[row], out[row + 1] = J_G(P M) P JM for a point M (4,), its Jacobian JM (4, n) [13]."""
     n = JM.shape[1]
@@ -674,12 +680,20 @@ def _image_rows_of(P, M, JM, out, row):
 def image_jacobians(P, M, J):
     """(N, 2, n): J_G(P M_k) P J[k] for points M (4, N), point Jacobians J (N, 4, n) [13]."""
     N = M.shape[1]
-    out = np.empty((N, 2, J.shape[2]))
+    n = J.shape[2]
+    rows = np.empty((2 * N, n))
     Mk = np.empty(4)
     for k in range(N):
         for r in range(4):
             Mk[r] = M[r, k]
-        _image_rows_of(P, Mk, J[k], out[k], 0)
+        # The rows' index is never a constant, as in stacked_image_rows: one signature of
+        # _image_rows_of (a literal 0 here would compile a second one).
+        _image_rows_of(P, Mk, J[k], rows, 2 * k)
+    out = np.empty((N, 2, n))
+    for k in range(N):
+        for j in range(n):
+            out[k, 0, j] = rows[2 * k, j]
+            out[k, 1, j] = rows[2 * k + 1, j]
     return out
 
 
@@ -704,7 +718,7 @@ def stacked_image_rows(H_bar, ops_q, M_home, P1, P2, m1, m2, g1, g2, use1, use2)
     Mh = np.empty(4)
     M = np.empty(4)
     JM = np.empty((4, n))
-    row = 0
+    row = np.int64(0)  # not a literal: see image_jacobians
     for cam in range(2):
         P = P1 if cam == 0 else P2
         use = use1 if cam == 0 else use2
@@ -838,7 +852,7 @@ def face_side(A, face, ai, centre):
     return F, p, c4, ok
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _pixel_gap2(P1, P2, x, y):
     """partition._pixel_gap2: the larger squared pixel distance of x, y over both cameras."""
     worst = 0.0
@@ -856,7 +870,7 @@ def _pixel_gap2(P1, P2, x, y):
     return worst
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _axis_planes(x, y, p1, p2):
     """partition._axis_planes_l: two orthonormal planes p1, p2 through the line of x, y."""
     c = _dot(x, y)
@@ -878,12 +892,12 @@ def _axis_planes(x, y, p1, p2):
     _unit(p2)
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _wrap(theta):
     return math.pi - (math.pi - theta) % _TWO_PI
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _hinge_root(p0, ps, pc, g0, g1, g2):
     """partition._hinge_root."""
     R = math.hypot(ps, pc)
@@ -901,7 +915,7 @@ def _hinge_root(p0, ps, pc, g0, g1, g2):
     return _wrap(best)
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _planar_angle(Hp, Hp2, A, At):
     """partition._planar_angle: θp pooled over the columns of A, At (4, K); Hp, Hp2 (4, 4)."""
     K = A.shape[1]
@@ -929,7 +943,7 @@ def _planar_angle(Hp, Hp2, A, At):
     return math.atan2(ss, sc)
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _classify(S, fixing, rtol, singular_rtol):
     """mechanisms.classify on descending singular values S (n,)."""
     n = S.shape[0]
@@ -940,7 +954,7 @@ def _classify(S, fixing, rtol, singular_rtol):
     return OK
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, status, rows):
     """The three mechanisms [14]-[16] of the partition from their 8 x n Jacobians' Grams.
 
@@ -1041,7 +1055,7 @@ def _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, statu
     return converged
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _hinge_angle(F, a, a_t, cos_planes, Hr):
     """θr [19]-[21] on the face marker of F (4, K), projected on a, with the widest circle."""
     K = F.shape[1]
@@ -1072,7 +1086,7 @@ def _hinge_angle(F, a, a_t, cos_planes, Hr):
     )
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _pixel_motion(P1, P2, F, R):
     """Largest squared pixel displacement, either camera, of the columns of F (4, K) under R
     (4, 4) (np.max over cameras and markers: NaN propagates)."""
@@ -1101,12 +1115,12 @@ def _pixel_motion(P1, P2, F, R):
 # --- visibility (section 4.2) -----------------------------------------------------------------
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _sign(x):
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else x)
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _translation_threshold(a, HtO, O):
     den = _dot(a, HtO)
     num = _dot(a, O)
@@ -1116,9 +1130,9 @@ def _translation_threshold(a, HtO, O):
     return t if math.isfinite(t) else math.inf
 
 
-@kernel(**_PY)
-def _hinge_thresholds(a, Hr, O, out, at):
-    """visibility._hinge_thresholds into out[at], out[at + 1]."""
+@kernel(**_PY_IN)
+def _hinge_thresholds(a, Hr, O):
+    """visibility._hinge_thresholds: (θ0^-, θ0^+)."""
     HO = np.empty(4)
     H2O = np.empty(4)
     _mv(Hr, O, HO)
@@ -1129,12 +1143,11 @@ def _hinge_thresholds(a, Hr, O, out, at):
     pc = -aH2O
     R = math.hypot(ps, pc)
     if R == 0.0 or abs(p0) >= R:
-        out[at], out[at + 1] = -math.inf, math.inf
-        return
+        return -math.inf, math.inf
     phi = math.atan2(ps, pc)
     dd = math.acos(-p0 / R)
     r1, r2 = (phi + dd) % _TWO_PI, (phi - dd) % _TWO_PI
-    out[at], out[at + 1] = _pymax(r1, r2) - _TWO_PI, _pymin(r1, r2)
+    return _pymax(r1, r2) - _TWO_PI, _pymin(r1, r2)
 
 
 @kernel(**_PY)
@@ -1172,10 +1185,10 @@ def visibility_thresholds(a, Ht, Hr, theta_r, tau, hinge_deg, O):
         if hinge_deg:
             th[0], th[1], th[2], th[3] = -math.inf, math.inf, -math.inf, math.inf
         else:
-            _hinge_thresholds(a, Hr, Ok, th, 0)
+            th[0], th[1] = _hinge_thresholds(a, Hr, Ok)
             for i in range(4):
                 Ot[i] = Ok[i] - tau * HtO[i]
-            _hinge_thresholds(a, Hr, Ot, th, 2)
+            th[2], th[3] = _hinge_thresholds(a, Hr, Ot)
         if k == 0:
             out[2], out[3], out[4], out[5] = th[0], th[1], th[2], th[3]
         else:
@@ -1184,7 +1197,7 @@ def visibility_thresholds(a, Ht, Hr, theta_r, tau, hinge_deg, O):
     return out, signs
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _rotation_threshold(aO, aHO, aH2O, sign, level):
     q0 = sign * (aO + aH2O) - level
     qs = -sign * aHO
@@ -1602,7 +1615,7 @@ def fit_layout(N: int) -> tuple:
     return 0, 5, 21, 37, 37 + 4 * N, 37 + 6 * N, 37 + 8 * N, 73 + 8 * N
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _se3_exp(xi, T):
     """T (4, 4) = exp(ξ^) of ξ = (ω, v) (6,), Rodrigues (structure_fit.se3_exp)."""
     w0, w1, w2 = xi[0], xi[1], xi[2]
@@ -1628,7 +1641,7 @@ def _se3_exp(xi, T):
     T[3, 3] = 1.0
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _solve(A, b, x, LU, piv):
     """x = A^-1 b by LU with partial pivoting (LAPACK's dgesv: the first largest pivot);
     returns False on an exactly zero pivot (numpy's LinAlgError)."""
@@ -1663,7 +1676,7 @@ def _solve(A, b, x, LU, piv):
     return True
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _fit_linearize(T, X0, Pg, m, w, u, A, b):
     """Pixels u (2, 2, N) of the markers X0 (3, N) moved by T; J^T W J into A (6, 6), J^T W e
     into b (6,) for the left perturbation (ω, v), e = u - m; returns the cost Σ w e²
@@ -1712,7 +1725,7 @@ def _fit_linearize(T, X0, Pg, m, w, u, A, b):
     return cost
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _kabsch(X0, idx, K, X, T):
     """T (4, 4) the rigid motion minimizing Σ |R X0[:, idx_j] + t - X[:, j]|² (j < K; X0 (3, N),
     X (3, K)) (structure_fit.kabsch): the SVD of the cross-covariance by one-sided Jacobi, the
@@ -1768,7 +1781,7 @@ def _kabsch(X0, idx, K, X, T):
     T[3, 3] = 1.0
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _fit_start(P1, P2, G, X0, m1, m2, use, T):
     """The triangulated start (structure_fit.MarkerStructure.start) into T; returns the number
     of markers it used (fewer than 3: no start)."""
@@ -1782,7 +1795,9 @@ def _fit_start(P1, P2, G, X0, m1, m2, use, T):
     both = 0
     for i in range(N):
         both += int(use[0, i] and use[1, i])
-    K = 0
+    # int64 from the start: a literal 0 would have type inference compile _kabsch once more for
+    # K's first type, Literal[int](0), before the loop widens it.
+    K = np.int64(0)
     for i in range(N):
         if not (use[0, i] and use[1, i]):
             continue
@@ -1805,7 +1820,7 @@ def _fit_start(P1, P2, G, X0, m1, m2, use, T):
     return K
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _fit_lm(T, X0, Pg, m, w, rows, max_iterations, u, A, b, Tn, un, An, bn, S, delta, E, LU,
             piv, ev, EV):  # fmt: skip
     """Levenberg-Marquardt on T in place (structure_fit.MarkerStructure._levenberg_marquardt);
