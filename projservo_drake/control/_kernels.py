@@ -87,9 +87,12 @@ def image_gap(P1, P2, A, At, use):
             x = np.empty(3)
             y = np.empty(3)
             for r in range(3):
-                x[r] = P[r, 0] * A[0, k] + P[r, 1] * A[1, k] + P[r, 2] * A[2, k] + P[r, 3] * A[3, k]
-                y[r] = (P[r, 0] * At[0, k] + P[r, 1] * At[1, k] + P[r, 2] * At[2, k]
-                        + P[r, 3] * At[3, k])  # fmt: skip
+                xr = yr = 0.0  # the sums in the same order, as loops: fewer subscripts to compile
+                for c in range(4):
+                    xr += P[r, c] * A[c, k]
+                    yr += P[r, c] * At[c, k]
+                x[r] = xr
+                y[r] = yr
             du = x[0] / x[2] - y[0] / y[2]
             dv = x[1] / x[2] - y[1] / y[2]
             d2 = du * du + dv * dv

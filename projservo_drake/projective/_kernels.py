@@ -143,16 +143,19 @@ def _rotation_exp(s, c1, H, H2, out):
 @kernel(**_PY_IN)
 def _gcross(x, y, z, out):
     """Generalized cross product of three 4-vectors (partition._gcross_l)."""
-    m01 = y[0] * z[1] - y[1] * z[0]
-    m02 = y[0] * z[2] - y[2] * z[0]
-    m03 = y[0] * z[3] - y[3] * z[0]
-    m12 = y[1] * z[2] - y[2] * z[1]
-    m13 = y[1] * z[3] - y[3] * z[1]
-    m23 = y[2] * z[3] - y[3] * z[2]
-    out[0] = -(x[1] * m23 - x[2] * m13 + x[3] * m12)
-    out[1] = x[0] * m23 - x[2] * m03 + x[3] * m02
-    out[2] = -(x[0] * m13 - x[1] * m03 + x[3] * m01)
-    out[3] = x[0] * m12 - x[1] * m02 + x[2] * m01
+    x0, x1, x2, x3 = x[0], x[1], x[2], x[3]  # each entry read once: fewer subscripts to compile
+    y0, y1, y2, y3 = y[0], y[1], y[2], y[3]
+    z0, z1, z2, z3 = z[0], z[1], z[2], z[3]
+    m01 = y0 * z1 - y1 * z0
+    m02 = y0 * z2 - y2 * z0
+    m03 = y0 * z3 - y3 * z0
+    m12 = y1 * z2 - y2 * z1
+    m13 = y1 * z3 - y3 * z1
+    m23 = y2 * z3 - y3 * z2
+    out[0] = -(x1 * m23 - x2 * m13 + x3 * m12)
+    out[1] = x0 * m23 - x2 * m03 + x3 * m02
+    out[2] = -(x0 * m13 - x1 * m03 + x3 * m01)
+    out[3] = x0 * m12 - x1 * m02 + x2 * m01
 
 
 @kernel(**_PY_IN)
@@ -664,14 +667,18 @@ def point_jacobians(ops_q, M):
 def _image_rows_of(P, M, JM, out, row):
     """out[row], out[row + 1] = J_G(P M) P JM for a point M (4,), its Jacobian JM (4, n) [13]."""
     n = JM.shape[1]
-    m0 = P[0, 0] * M[0] + P[0, 1] * M[1] + P[0, 2] * M[2] + P[0, 3] * M[3]
-    m1 = P[1, 0] * M[0] + P[1, 1] * M[1] + P[1, 2] * M[2] + P[1, 3] * M[3]
-    m2 = P[2, 0] * M[0] + P[2, 1] * M[1] + P[2, 2] * M[2] + P[2, 3] * M[3]
+    m0 = m1 = m2 = 0.0
+    for c in range(4):
+        m0 += P[0, c] * M[c]
+        m1 += P[1, c] * M[c]
+        m2 += P[2, c] * M[c]
     u, v = m0 / m2, m1 / m2
     for j in range(n):
-        p0 = P[0, 0] * JM[0, j] + P[0, 1] * JM[1, j] + P[0, 2] * JM[2, j] + P[0, 3] * JM[3, j]
-        p1 = P[1, 0] * JM[0, j] + P[1, 1] * JM[1, j] + P[1, 2] * JM[2, j] + P[1, 3] * JM[3, j]
-        p2 = P[2, 0] * JM[0, j] + P[2, 1] * JM[1, j] + P[2, 2] * JM[2, j] + P[2, 3] * JM[3, j]
+        p0 = p1 = p2 = 0.0
+        for c in range(4):
+            p0 += P[0, c] * JM[c, j]
+            p1 += P[1, c] * JM[c, j]
+            p2 += P[2, c] * JM[c, j]
         out[row, j] = (p0 - u * p2) / m2
         out[row + 1, j] = (p1 - v * p2) / m2
 
@@ -858,12 +865,15 @@ def _pixel_gap2(P1, P2, x, y):
     worst = 0.0
     for cam in range(2):
         P = P1 if cam == 0 else P2
-        zx = P[2, 0] * x[0] + P[2, 1] * x[1] + P[2, 2] * x[2] + P[2, 3] * x[3]
-        zy = P[2, 0] * y[0] + P[2, 1] * y[1] + P[2, 2] * y[2] + P[2, 3] * y[3]
-        ux = P[0, 0] * x[0] + P[0, 1] * x[1] + P[0, 2] * x[2] + P[0, 3] * x[3]
-        uy = P[0, 0] * y[0] + P[0, 1] * y[1] + P[0, 2] * y[2] + P[0, 3] * y[3]
-        vx = P[1, 0] * x[0] + P[1, 1] * x[1] + P[1, 2] * x[2] + P[1, 3] * x[3]
-        vy = P[1, 0] * y[0] + P[1, 1] * y[1] + P[1, 2] * y[2] + P[1, 3] * y[3]
+        zx = zy = ux = uy = vx = vy = 0.0
+        for k in range(4):
+            xk, yk = x[k], y[k]
+            zx += P[2, k] * xk
+            zy += P[2, k] * yk
+            ux += P[0, k] * xk
+            uy += P[0, k] * yk
+            vx += P[1, k] * xk
+            vy += P[1, k] * yk
         du = ux / zx - uy / zy
         dv = vx / zx - vy / zy
         worst = _pymax(worst, du * du + dv * dv)
@@ -893,11 +903,6 @@ def _axis_planes(x, y, p1, p2):
 
 
 @kernel(**_PY_IN)
-def _wrap(theta):
-    return math.pi - (math.pi - theta) % _TWO_PI
-
-
-@kernel(**_PY_IN)
 def _hinge_root(p0, ps, pc, g0, g1, g2):
     """partition._hinge_root."""
     R = math.hypot(ps, pc)
@@ -912,7 +917,7 @@ def _hinge_root(p0, ps, pc, g0, g1, g2):
     dot = g0 - math.sin(theta) * g1 + (1.0 - math.cos(theta)) * g2
     if dot > best_dot:
         best, best_dot = theta, dot
-    return _wrap(best)
+    return math.pi - (math.pi - best) % _TWO_PI  # wrapped to (-π, π]
 
 
 @kernel(**_PY_IN)
@@ -941,17 +946,6 @@ def _planar_angle(Hp, Hp2, A, At):
             sc += g11 * c / h
             ss += g11 * s / h
     return math.atan2(ss, sc)
-
-
-@kernel(**_PY_IN)
-def _classify(S, fixing, rtol, singular_rtol):
-    """mechanisms.classify on descending singular values S (n,)."""
-    n = S.shape[0]
-    if S[n - 1] > rtol * S[0]:
-        return NOT_REACHABLE
-    if (n > 1 and S[n - 2] <= singular_rtol * S[0]) or fixing <= singular_rtol:
-        return SINGULAR
-    return OK
 
 
 @kernel(**_PY_IN)
@@ -1029,7 +1023,14 @@ def _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, statu
             for c in range(4):
                 fro += Hf[i, r, c] * Hf[i, r, c]
                 tr2 += Hf[i, r, c] * Hf[i, c, r]
-        st = _classify(S[i], math.sqrt(fro), rtol, singular_rtol)
+        # mechanisms.classify on the descending singular values S[i]
+        fixing = math.sqrt(fro)
+        if S[i, n - 1] > rtol * S[i, 0]:
+            st = NOT_REACHABLE
+        elif (n > 1 and S[i, n - 2] <= singular_rtol * S[i, 0]) or fixing <= singular_rtol:
+            st = SINGULAR
+        else:
+            st = OK
         k = 0.0
         if st == OK:
             if i == 0:
@@ -1116,11 +1117,6 @@ def _pixel_motion(P1, P2, F, R):
 
 
 @kernel(**_PY_IN)
-def _sign(x):
-    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else x)
-
-
-@kernel(**_PY_IN)
 def _translation_threshold(a, HtO, O):
     den = _dot(a, HtO)
     num = _dot(a, O)
@@ -1174,7 +1170,8 @@ def visibility_thresholds(a, Ht, Hr, theta_r, tau, hinge_deg, O):
         for i in range(4):
             Ok[i] = O[k, i]
         _mv(Ht, Ok, HtO)
-        signs[k] = _sign(_dot(a, Ok))
+        aO = _dot(a, Ok)
+        signs[k] = 1.0 if aO > 0.0 else (-1.0 if aO < 0.0 else aO)  # np.sign
         # _first_positive: the smallest positive value, else inf.
         v = _translation_threshold(a, HtO, Ok)
         if v > 0.0:
@@ -1245,7 +1242,7 @@ def fused_rotation_thresholds(a, Hs, Ht, tau, O, margin):
         for i in range(4):
             Ok[i] = O[k, i]
         aO = _dot(a, Ok)
-        s = _sign(aO)
+        s = 1.0 if aO > 0.0 else (-1.0 if aO < 0.0 else aO)  # np.sign
         level = margin * abs(aO)
         h = _rotation_threshold(aO, _dot(aH, Ok), _dot(aH2, Ok), s, level)
         t = _rotation_threshold(_dot(t0, Ok), _dot(t1, Ok), _dot(t2, Ok), s, level)
@@ -1756,12 +1753,14 @@ def _kabsch(X0, idx, K, X, T):
     for k in range(1, 3):
         if s[k] < s[km]:
             km = k
-    ka, kb = (1, 2) if km == 0 else ((0, 2) if km == 1 else (0, 1))
+    ka = 1 if km == 0 else 0  # the two others, ascending (scalars: no tuple to iterate)
+    kb = 1 if km == 2 else 2
     U = np.empty((3, 3))
-    for k in (ka, kb):
-        inv = 1.0 / s[k]
-        for r in range(3):
-            U[r, k] = H[r, k] * inv
+    inv_a = 1.0 / s[ka]
+    inv_b = 1.0 / s[kb]
+    for r in range(3):
+        U[r, ka] = H[r, ka] * inv_a
+        U[r, kb] = H[r, kb] * inv_b
     U[0, km] = U[1, ka] * U[2, kb] - U[2, ka] * U[1, kb]
     U[1, km] = U[2, ka] * U[0, kb] - U[0, ka] * U[2, kb]
     U[2, km] = U[0, ka] * U[1, kb] - U[1, ka] * U[0, kb]
