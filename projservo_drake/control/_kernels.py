@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from projservo_drake.projective._jit import kernel
+from projservo_drake.projective._kernels import _pymax
 
 # Components whose rate is held at 0, by FusedBranch code: ROTATION_FIRST holds τ,
 # TRANSLATION_FIRST holds θr (control.direct.direct_two).
@@ -60,7 +61,7 @@ def direct_velocity(k, e0, e1, e2, l0, l1, l2, e_ref, de_ref, q0, q1, q2, branch
         qdot[j] = v
         if not math.isfinite(v):
             finite = False
-        peak = max(peak, abs(v))
+        peak = _pymax(peak, abs(v))  # max() (one compiled helper serves all)
     if finite and limit and peak > v_max:
         s = v_max / peak
         for j in range(n):

@@ -380,7 +380,7 @@ def pinv_solve(J, e, rcond):
         for i in range(r):
             acc += B[i, k] * B[i, k]
         s2[k] = acc
-        smax = max(smax, math.sqrt(acc))
+        smax = _pymax(smax, math.sqrt(acc))  # max(): one compiled helper serves all
     cut = rcond * smax
     for k in range(c):
         if not math.sqrt(s2[k]) > cut:
@@ -489,6 +489,10 @@ def _null_vector(A, LU, v):
                 LU[i, c] -= f * LU[k, c]
     # A = P^T L U with (P b)_i = b[piv_i]. v holds the iterate; start from A^-1 b, b fixed.
     i0, i1, i2, i3 = 1.0 / LU[0, 0], 1.0 / LU[1, 1], 1.0 / LU[2, 2], 1.0 / LU[3, 3]
+    # The factors as scalars, each read once (fewer subscripts to compile, none in the loop).
+    u01, u02, u03, u12, u13, u23 = LU[0, 1], LU[0, 2], LU[0, 3], LU[1, 2], LU[1, 3], LU[2, 3]
+    l10, l20, l30, l21, l31, l32 = LU[1, 0], LU[2, 0], LU[3, 0], LU[2, 1], LU[3, 1], LU[3, 2]
+    p0, p1, p2, p3 = piv[0], piv[1], piv[2], piv[3]
     b = np.empty(4)
     b[0], b[1], b[2], b[3] = 0.5, -0.3, 0.7, 0.4
     for r in range(4):
@@ -497,22 +501,22 @@ def _null_vector(A, LU, v):
         if step > 0:
             # b = A^-T v: U^T z = v, L^T w = z, b = P^T w (b[piv_i] = w_i).
             z0 = v[0] * i0
-            z1 = (v[1] - LU[0, 1] * z0) * i1
-            z2 = (v[2] - LU[0, 2] * z0 - LU[1, 2] * z1) * i2
-            z3 = (v[3] - LU[0, 3] * z0 - LU[1, 3] * z1 - LU[2, 3] * z2) * i3
-            z2 -= LU[3, 2] * z3
-            z1 -= LU[2, 1] * z2 + LU[3, 1] * z3
-            z0 -= LU[1, 0] * z1 + LU[2, 0] * z2 + LU[3, 0] * z3
-            b[piv[0]], b[piv[1]], b[piv[2]], b[piv[3]] = z0, z1, z2, z3
+            z1 = (v[1] - u01 * z0) * i1
+            z2 = (v[2] - u02 * z0 - u12 * z1) * i2
+            z3 = (v[3] - u03 * z0 - u13 * z1 - u23 * z2) * i3
+            z2 -= l32 * z3
+            z1 -= l21 * z2 + l31 * z3
+            z0 -= l10 * z1 + l20 * z2 + l30 * z3
+            b[p0], b[p1], b[p2], b[p3] = z0, z1, z2, z3
         # x = A^-1 b: L c = P b, U x = c.
-        c0 = b[piv[0]]
-        c1 = b[piv[1]] - LU[1, 0] * c0
-        c2 = b[piv[2]] - LU[2, 0] * c0 - LU[2, 1] * c1
-        c3 = b[piv[3]] - LU[3, 0] * c0 - LU[3, 1] * c1 - LU[3, 2] * c2
+        c0 = b[p0]
+        c1 = b[p1] - l10 * c0
+        c2 = b[p2] - l20 * c0 - l21 * c1
+        c3 = b[p3] - l30 * c0 - l31 * c1 - l32 * c2
         n3 = c3 * i3
-        n2 = (c2 - LU[2, 3] * n3) * i2
-        n1 = (c1 - LU[1, 2] * n2 - LU[1, 3] * n3) * i1
-        n0 = (c0 - LU[0, 1] * n1 - LU[0, 2] * n2 - LU[0, 3] * n3) * i0
+        n2 = (c2 - u23 * n3) * i2
+        n1 = (c1 - u12 * n2 - u13 * n3) * i1
+        n0 = (c0 - u01 * n1 - u02 * n2 - u03 * n3) * i0
         nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
         if not (nn > 0.0 and math.isfinite(nn)):
             return False
@@ -520,7 +524,7 @@ def _null_vector(A, LU, v):
         n0, n1, n2, n3 = n0 * nn, n1 * nn, n2 * nn, n3 * nn
         if n0 * v[0] + n1 * v[1] + n2 * v[2] + n3 * v[3] < 0.0:
             n0, n1, n2, n3 = -n0, -n1, -n2, -n3
-        d = max(abs(n0 - v[0]), abs(n1 - v[1]), abs(n2 - v[2]), abs(n3 - v[3]))
+        d = _pymax(_pymax(_pymax(abs(n0 - v[0]), abs(n1 - v[1])), abs(n2 - v[2])), abs(n3 - v[3]))
         v[0], v[1], v[2], v[3] = n0, n1, n2, n3
         if step > 0 and d <= 1e-14:
             return True
@@ -718,8 +722,11 @@ def stacked_image_rows(H_bar, ops_q, M_home, P1, P2, m1, m2, g1, g2, use1, use2)
     K = 0
     K1 = 0
     for k in range(N):
-        K += int(use1[k]) + int(use2[k])
-        K1 += int(use1[k])
+        if use1[k]:  # (no int(bool): its overload is one more compile)
+            K += 1
+            K1 += 1
+        if use2[k]:
+            K += 1
     J = np.empty((2 * K, n))
     e = np.empty(2 * K)
     Mh = np.empty(4)
@@ -1327,8 +1334,8 @@ def fused_rotation(theta_r, theta_p, q_r, H_r, q_p, H_p, ops_q, rank_rtol):
     x, rd = _qr_lstsq(W, b)
     rmin, rmax = rd[0], rd[0]
     for j in range(1, n):
-        rmin = min(rmin, rd[j])
-        rmax = max(rmax, rd[j])
+        rmin = _pymin(rmin, rd[j])
+        rmax = _pymax(rmax, rd[j])
     code = 0 if rmin > rank_rtol * rmax else 1
     for j in range(n):
         if not math.isfinite(x[j]):
@@ -1623,7 +1630,9 @@ def _se3_exp(xi, T):
         th = math.sqrt(t2)
         s, co = math.sin(th), math.cos(th)
         a, b, c = s / th, (1.0 - co) / t2, (th - s) / (t2 * th)
-    W = np.zeros((3, 3))
+    W = np.empty((3, 3))
+    for r in range(3):
+        W[r, r] = 0.0
     W[0, 1], W[0, 2], W[1, 0], W[1, 2], W[2, 0], W[2, 1] = -w2, w1, w2, -w0, -w1, w0
     W2 = np.empty((3, 3))
     _mm(W, W, W2)
@@ -1728,8 +1737,14 @@ def _kabsch(X0, idx, K, X, T):
     X (3, K)) (structure_fit.kabsch): the SVD of the cross-covariance by one-sided Jacobi, the
     singular vector of the smallest singular value completed as the cross product of the two
     others (defined when the points are coplanar too)."""
-    c0 = np.zeros(3)
-    c = np.zeros(3)
+    c0 = np.empty(3)  # (np.empty and loops: np.zeros is two more overloads to compile here)
+    c = np.empty(3)
+    H = np.empty((3, 3))
+    for r in range(3):
+        c0[r] = 0.0
+        c[r] = 0.0
+        for q in range(3):
+            H[r, q] = 0.0
     for j in range(K):
         for r in range(3):
             c0[r] += X0[r, idx[j]]
@@ -1737,7 +1752,6 @@ def _kabsch(X0, idx, K, X, T):
     for r in range(3):
         c0[r] /= K
         c[r] /= K
-    H = np.zeros((3, 3))
     for j in range(K):
         for r in range(3):
             d = X[r, j] - c[r]
@@ -1793,7 +1807,8 @@ def _fit_start(P1, P2, G, X0, m1, m2, use, T):
     Y = np.empty(4)
     both = 0
     for i in range(N):
-        both += int(use[0, i] and use[1, i])
+        if use[0, i] and use[1, i]:
+            both += 1
     # int64 from the start: a literal 0 would have type inference compile _kabsch once more for
     # K's first type, Literal[int](0), before the loop widens it.
     K = np.int64(0)
@@ -1961,7 +1976,8 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
         for i in range(N):
             rows[i] = use[0, i] or use[1, i]
             for cam in range(2):
-                used += int(use[cam, i])
+                if use[cam, i]:
+                    used += 1
                 w[cam, i] = weight[cam, i] if use[cam, i] else 0.0
                 for a in range(2):
                     mz[cam, a, i] = m[cam, a, i] if use[cam, i] else 0.0
@@ -1989,7 +2005,9 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
     if code == FIT_REFERENCE:
         return np.empty(0)
     if packed and code != FIT_OK:
-        return np.full(1, float(code))  # the caller triangulates (not here: compile time)
+        res = np.empty(1)  # the caller triangulates (not here: compile time)
+        res[0] = code
+        return res
     out[0] = code
     out[1] = count
     if code != FIT_OK:
@@ -2029,7 +2047,8 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
     used = 0
     for cam in range(2):
         for i in range(N):
-            used += int(use[cam, i])
+            if use[cam, i]:
+                used += 1
     out[4] = math.sqrt(acc / used / 2.0)
     for r in range(4):
         for c in range(4):
