@@ -127,9 +127,14 @@ def _copy(x, out):
 
 @kernel(**_PY_IN)
 def _eye(out):
-    for r in range(out.shape[0]):
-        for c in range(out.shape[1]):
-            out[r, c] = 1.0 if r == c else 0.0
+    # Zeros, then the diagonal: LLVM keeps this small where it is linked in (the loop with a
+    # select on r == c grew to 70 kB of IR in the kernels that link it, re-optimized each time).
+    n0, n1 = out.shape
+    for r in range(n0):
+        for c in range(n1):
+            out[r, c] = 0.0
+    for r in range(n0 if n0 < n1 else n1):
+        out[r, r] = 1.0
 
 
 @kernel(**_PY_IN)
@@ -825,10 +830,11 @@ def face_side(A, face, ai, centre):
     G = np.empty((4, 4))
     for r in range(4):
         for c in range(4):
-            acc = 0.0
-            for k in range(K):
-                acc += F[r, k] * F[c, k]
-            G[r, c] = acc
+            G[r, c] = 0.0
+    for k in range(K):  # k outermost, the sums in the same order (see _mechanisms)
+        for r in range(4):
+            for c in range(4):
+                G[r, c] += F[r, k] * F[c, k]
     w = np.empty(4)
     V = np.empty((4, 4))
     ok = _eigh(G, w, V)
@@ -1017,12 +1023,16 @@ def _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, statu
         for j in range(n):
             S[i, j] = math.sqrt(_pymax(w[n - 1 - j], 0.0))
             VL[i, j] = V[j, 0] * d[j]
+        # The sums over j in the same order, j outermost (a runtime loop inside the 4 x 4 ones
+        # is unrolled 16 times by LLVM: much more code to compile).
         for r in range(4):
             for c in range(4):
-                acc = 0.0
-                for j in range(n):
-                    acc += V[j, 0] * opsd[j, r, c]
-                Hf[i, r, c] = acc
+                Hf[i, r, c] = 0.0
+        for j in range(n):
+            vj = V[j, 0]
+            for r in range(4):
+                for c in range(4):
+                    Hf[i, r, c] += vj * opsd[j, r, c]
     for i in range(3):
         fro = 0.0
         tr2 = 0.0
@@ -1329,7 +1339,9 @@ def fused_rotation(theta_r, theta_p, q_r, H_r, q_p, H_p, ops_q, rank_rtol):
     for r in range(4):
         for c in range(4):
             b[4 * r + c] = Hf[r, c]
-            for j in range(n):
+    for j in range(n):  # (j outermost: a runtime loop inside the 4 x 4 ones is unrolled 16 times)
+        for r in range(4):
+            for c in range(4):
                 W[4 * r + c, j] = ops_q[j, r, c]
     x, rd = _qr_lstsq(W, b)
     rmin, rmax = rd[0], rd[0]
