@@ -19,15 +19,17 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from projservo_drake.control.direct import (
+    INPUTS_NAN,
+    INPUTS_OK,
     FusedBranch,
+    FusedPartition,
     Reference,
-    fused_partition,
+    generator_inputs,
     guard_fused_rotation,
 )
 from projservo_drake.control.finish import FinishState, finish_step, image_gap_px, nearness
 from projservo_drake.observations import points_size, unpack_points
 from projservo_drake.projective import trajectory as traj
-from projservo_drake.projective.kinematics import prediction_gate
 from projservo_drake.projective.partition import face_side, plane_at_infinity
 from projservo_drake.status import ControllerStatus
 
@@ -144,6 +146,14 @@ class TrajectoryGenerator(LeafSystem):
         needs_guard = config.visibility_coupling or finish is not None
         self._guard_margin = float(config.fused_visibility_margin) if needs_guard else None
         self._target_memo = {}
+        self._target_key = self._target_points = None
+        # The partition, the fused rotation, the visibility thresholds and directTWO's guard
+        # in one call (control.direct.FusedPartition).
+        centre = config.centre_marker
+        self._fused = FusedPartition(
+            P1=self._P1, P2=self._P2, optical_centres=self._centres, a_inf=self._a_inf,
+            centre=None if centre < 0 else centre, guard_margin=self._guard_margin,
+        )  # fmt: skip
         self.layout = GuidanceLayout(self._n)
         size = points_size(self._N)
         self._pts = self.DeclareVectorInputPort("points", size)
@@ -204,42 +214,30 @@ class TrajectoryGenerator(LeafSystem):
         feed-forward reference needs.
         """
         t0 = time.perf_counter()
-        use = valid & valid_target
-        if not (np.isfinite(A[:, use]).all() and np.isfinite(q).all()):
-            return Guidance(ControllerStatus.NAN_INPUT)
-        H_bar, ops_q = self._model.kinematics.forward_and_operators(q)
-        if self._gate > 0.0:
-            # A wrong detection that happens to lie on its epipolar line passes the
-            # reconstruction's test; the model's prediction at the measured joints
-            # catches it (the gate allows for the motion during the latency).
-            use = prediction_gate(self._P1, self._P2, A, H_bar, self._M_home, use, self._gate2)
-        on_face = use & self._on_face
-        face = np.flatnonzero(on_face)
         centre = self._cfg.centre_marker
-        if face.shape[0] < 3 or (centre >= 0 and not use[centre]):
+        # The finite check, the kinematics at q and the prediction gate in one call: a wrong
+        # detection that happens to lie on its epipolar line passes the reconstruction's test;
+        # the model's prediction at the measured joints catches it (the gate allows for the
+        # motion during the latency).
+        code, A, H_bar, ops_q, use, face = generator_inputs(
+            self._model.kinematics, A, valid, valid_target, q, P1=self._P1, P2=self._P2,
+            M_home=self._M_home, on_face=self._on_face,
+            gate2=self._gate2 if self._gate > 0.0 else None, centre=centre,
+        )  # fmt: skip
+        if code == INPUTS_NAN:
+            return Guidance(ControllerStatus.NAN_INPUT)
+        if code != INPUTS_OK:
             return Guidance(ControllerStatus.MARKERS_MISSING)
         centre = None if centre < 0 else centre
-        # The partition, the fused rotation, the visibility thresholds and directTWO's guard
-        # in one call (control.direct.fused_partition).
-        part, q_s, _, theta_s, thresholds, guard = fused_partition(
-            A,
-            A_target,
-            face=face,
-            ops_q=ops_q,
-            P1=self._P1,
-            P2=self._P2,
-            optical_centres=self._centres,
-            centre=centre,
-            a_inf=self._a_inf,
-            target=self._target_side(A_target, face, centre),
-            positive_angles=True,
-            guard_margin=self._guard_margin,
+        part, q_s, _, theta_s, thresholds, guard = self._fused(
+            A, A_target, face, ops_q, self._target_side(A_target, face, centre)
         )
         status = _STATUS.get(part.status, ControllerStatus.INTERNAL_ERROR)
         if status != ControllerStatus.OK:
             return Guidance(status, part, ops_q, compute_us=(time.perf_counter() - t0) * 1e6)
         g = Guidance(status, part, ops_q, q_s, theta_s, thresholds, fused_guard=guard)
         if self._finish_schedule is not None:
+            on_face = use & self._on_face
             g.image_gap_px = image_gap_px(self._P1, self._P2, A, A_target, on_face)
         g.compute_us = (time.perf_counter() - t0) * 1e6
         return g
@@ -307,7 +305,14 @@ class TrajectoryGenerator(LeafSystem):
     def _inputs(self, context):
         """(A, valid, A_target, valid_target, q, t_capture) of the input ports."""
         A, valid, t_cap = unpack_points(self._pts.Eval(context), self._N)
-        At, valid_t, _ = unpack_points(self._target.Eval(context), self._N)
+        # The target's points, memoized on the port's content (constant over a run).
+        x = self._target.Eval(context)
+        key = x.tobytes()
+        if key != self._target_key:
+            At, valid_t, _ = unpack_points(np.array(x, dtype=float), self._N)
+            At.flags.writeable = valid_t.flags.writeable = False
+            self._target_points, self._target_key = (At, valid_t), key
+        At, valid_t = self._target_points
         return A, valid, At, valid_t, np.asarray(self._q.Eval(context), float), t_cap
 
     def _calc_object(self, context, value):
@@ -333,35 +338,36 @@ class TrajectoryGenerator(LeafSystem):
         value.set_value(g)
 
     def _guidance_vector(self, context, g) -> np.ndarray:
-        L = self.layout.slices
-        y = np.zeros(self.layout.size)
-        y[L["status"]] = float(g.status)
-        y[L["t_capture"]] = self._pts.Eval(context)[5 * self._N]  # unpack_points' t_capture
-        y[L["compute_us"]] = g.compute_us
+        """The logged ``guidance`` vector of g (GuidanceLayout's order), built as one list."""
+        n = self._n
         p = g.partition
+        t_capture = self._pts.Eval(context)[5 * self._N]  # unpack_points' t_capture
         if p is not None and g.status == ControllerStatus.OK:
-            y[L["errors"]] = [p.tau, p.theta_r, p.theta_p, g.theta_s]
-            y[L["q_t"]] = p.translation.q_hat
-            y[L["q_r"]] = p.hinge.q_hat
-            y[L["q_p"]] = p.planar.q_hat
-            y[L["q_s"]] = g.q_s
             th = g.thresholds
-            y[L["thresholds"]] = [_clip9(th.tau0), _clip9(th.theta0_minus), _clip9(th.theta0_plus)]
+            y = [float(g.status), p.tau, p.theta_r, p.theta_p, g.theta_s]
+            y += p.translation.q_hat.tolist()
+            y += p.hinge.q_hat.tolist()
+            y += p.planar.q_hat.tolist()
+            y += g.q_s.tolist()
+            y += (_clip9(th.tau0), _clip9(th.theta0_minus), _clip9(th.theta0_plus))
+        else:
+            y = [float(g.status)] + [0.0] * (4 + 4 * n + 3)
         if g.reference is not None:
-            y[L["e_ref"]] = g.reference.e_ref
-            y[L["de_ref"]] = g.reference.de_ref
-        y[L["guard"]] = -1.0
+            y += g.reference.e_ref.tolist()
+            y += g.reference.de_ref.tolist()
+        else:
+            y += _ZEROS8
+        y += (t_capture, g.compute_us)
         if g.guard is not None:
             f = g.guard.fused
-            y[L["guard"]] = [
-                float(g.guard.branch),
-                _clip9(f.theta_s0),
-                _clip9(f.theta_s0_translated),
-            ]
-        y[L["finish"]] = [-1.0, 0.0, 1e9]
+            y += (float(g.guard.branch), _clip9(f.theta_s0), _clip9(f.theta_s0_translated))
+        else:
+            y += (-1.0, -1.0, -1.0)
         if g.finish is not None:
-            y[L["finish"]] = [g.finish.weight, float(g.finish.engaged), min(g.near, 1e9)]
-        return y
+            y += (g.finish.weight, float(g.finish.engaged), min(g.near, 1e9))
+        else:
+            y += (-1.0, 0.0, 1e9)
+        return np.array(y)
 
     # -- the reference latch ------------------------------------------------------------
     def _update(self, context, discrete_state):
@@ -385,6 +391,9 @@ class TrajectoryGenerator(LeafSystem):
         e0 = [p.tau, p.theta_r, p.theta_p, g.theta_s]
         out = np.array([1.0, context.get_time(), *e0, *plateaus])
         discrete_state.get_mutable_vector(self._latch).set_value(out)
+
+
+_ZEROS8 = (0.0,) * 8
 
 
 def _clip9(x: float) -> float:
