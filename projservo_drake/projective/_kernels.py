@@ -23,7 +23,14 @@ short (numba's LAPACK bindings take seconds each to compile).
 
 Written for a short compile: loops over plain indexing and small shared helpers with run-time
 sizes, no slice assignment, array arithmetic or sorting (each drags in numba overloads that cost
-seconds of compilation).
+seconds of compilation). What else the compile time depends on (issue 18, measured): every
+subscript costs milliseconds of typing and lowering (sums as loops, entries read once); each
+helper is compiled once per distinct argument types, so its call sites pass the same ones (no
+constant where another site passes a variable, no counter that starts as the literal 0, which
+type inference tries first); helpers have no Python wrapper (``_PY_IN``, ``_NP_IN``); Python's
+``max``, ``min``, ``int(bool)``, ``np.full`` are one more overload each (``_pymax``, ``_pymin``,
+explicit code instead); and a kernel's LLVM module holds every helper it calls, optimized again
+there, so a run-time loop nested in fixed 4 x 4 loops (unrolled 16 times) is put outermost.
 
 Error semantics follow the references: kernels mirroring Python-float code use numba's
 ``error_model="python"`` (a float division by zero raises ZeroDivisionError, as the reference
