@@ -136,10 +136,19 @@ def _warm(stages) -> None:
         partition.partition(M, M_goal, positive_angles=True, **kw)
         direct.fused_partition(M, M_goal, optical_centres=centres, positive_angles=True,
                                guard_margin=0.2, **kw)  # fmt: skip
+        # The triangulation too, so that the two processes of warm_up(processes=2) take about
+        # the same time (its point helper is in the cache by then: the structure fit, first of
+        # the other stage, compiles it).
+        stereo.triangulate_linear(P1, P2, m1, m2)
+        stereo.reconstruct_points(P1, P2, m1, m2, valid, 0.0, 3.0)
     if "others" not in stages:
         return
-    stereo.triangulate_linear(P1, P2, m1, m2)
-    stereo.reconstruct_points(P1, P2, m1, m2, valid, 0.0, 3.0)
+    # The structure fit (upgrade: this Euclidean frame), as the reconstruction and the tests
+    # call it: the points vector and the fit with a scalar and a per-pixel sigma.
+    S = structure_fit.MarkerStructure(P1=P1, P2=P2, M_home=M, upgrade=np.eye(4))
+    S.reconstruct_points(m1, m2, valid, valid, 0.0, sigma_px=0.5, max_reprojection_px=3.0)
+    S.fit(m1, m2, valid, valid, sigma_px=0.5)
+    S.fit(m1, m2, valid, valid, sigma_px=np.full((2, 8), 0.5), H0=np.eye(4))
     H_bar, ops = kin.forward_and_operators(q_home)
     kinematics.prediction_gate(P1, P2, M, H_bar, M, valid, 625.0)
     direct.generator_inputs(kin, M, valid, valid, q_home, P1=P1, P2=P2, M_home=M, on_face=valid,
@@ -149,12 +158,6 @@ def _warm(stages) -> None:
     rows, e, _ = kinematics.stereo_image_rows(H_bar, ops, M, P1, P2, m1, m2, m1, m2, valid, valid)
     classical.pinv_solve(rows, e)
     finish.image_gap_px(P1, P2, M, M_goal, valid)
-    # The structure fit (upgrade: this Euclidean frame), as the reconstruction and the tests
-    # call it: the points vector and the fit with a scalar and a per-pixel sigma.
-    S = structure_fit.MarkerStructure(P1=P1, P2=P2, M_home=M, upgrade=np.eye(4))
-    S.reconstruct_points(m1, m2, valid, valid, 0.0, sigma_px=0.5, max_reprojection_px=3.0)
-    S.fit(m1, m2, valid, valid, sigma_px=0.5)
-    S.fit(m1, m2, valid, valid, sigma_px=np.full((2, 8), 0.5), H0=np.eye(4))
     lie.fuse_rotations(H_hat[0], 0.3, H_hat[5], 0.2)
     # The partition's reference gives the other stages a Partition without its kernel.
     p = partition.partition_reference(M, M_goal, positive_angles=True, **kw)
