@@ -11,8 +11,26 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from projservo_drake.rig import StackedCameras
+from projservo_drake.rig import MarkerProjection
 from projservo_drake.world import ToolGeometry, face_normal_and_centre, marker_positions
+
+#: The sample's fields in the vector's order (MonitorLayout's; _calc_sample concatenates them).
+_FIELDS = (
+    "marker_error_m",
+    "image_error_px",
+    "visibility_cosine",
+    "out_of_image",
+    "nan_command",
+    "joint_speed",
+    "q",
+    "command",
+    "centre",
+    "tool_rotation",
+    "centre_deviation_m",
+    "true_px",
+    "controller_status",
+    "controller_step_us",
+)
 
 
 class MonitorLayout:
@@ -56,11 +74,6 @@ def point_segment_distance(p, a, b) -> float:
     return math.sqrt(float(e @ e))
 
 
-def _finite(x, nan: float):
-    """np.nan_to_num(x, nan=nan), without its cost when x is all finite (the usual case)."""
-    return x if np.isfinite(x).all() else np.nan_to_num(x, nan=nan)
-
-
 class GroundTruthMonitor(LeafSystem):
     """Per-sample ground-truth errors and the convergence test.
 
@@ -73,7 +86,9 @@ class GroundTruthMonitor(LeafSystem):
     at ``period``: converged means every marker within ``image_tol_px`` of its
     goal in both images and within ``marker_tol_m`` in space, held for
     ``hold_s``. With ``stop_when_converged`` the update then ends the
-    simulation (EventStatus.ReachedTermination).
+    simulation (EventStatus.ReachedTermination). projection: a
+    :class:`~projservo_drake.rig.MarkerProjection` of these cameras and markers to share
+    (with the ideal sensor, which sees the same pose at a frame), else its own.
     """
 
     def __init__(
@@ -90,6 +105,7 @@ class GroundTruthMonitor(LeafSystem):
         hold_s: float,
         stop_when_converged: bool,
         n_joints: int = 6,
+        projection: MarkerProjection | None = None,
     ):
         super().__init__()
         self._cams = cameras
@@ -99,10 +115,19 @@ class GroundTruthMonitor(LeafSystem):
         self.layout = MonitorLayout(tool.n_markers, n_joints)
         self._goal_p = marker_positions(X_WT_goal, tool)
         self._goal_px = [cam.project(self._goal_p)[0] for cam in cameras]
-        self._stacked = StackedCameras(cameras)  # both cameras at once, camera 1 first
+        # Both cameras at once, camera 1 first; the projection shared with the sensor by the loop.
+        self._projection = projection or MarkerProjection(cameras, tool.p_TM)
+        self._stacked = self._projection.stacked
         self._goal_px2 = np.stack(self._goal_px)  # (2, 2, N)
         self._c0 = face_normal_and_centre(X_WT_start, tool)[1]
         self._c1 = face_normal_and_centre(X_WT_goal, tool)[1]
+        self._c01 = self._c1 - self._c0
+        self._c01_L2 = float(self._c01 @ self._c01)
+        self._X_TF = tool.X_TF
+        if tuple(self.layout.slices) != _FIELDS:
+            raise AssertionError("MonitorLayout and GroundTruthMonitor._calc_sample disagree")
+        self._n_markers = tool.n_markers
+        self._last_errors = (None, None)  # _errors_of's last pose and its errors
         self._tol = (image_tol_px, marker_tol_m, hold_s)
         self._stop = stop_when_converged
         self._poses = self.DeclareAbstractInputPort(
@@ -137,41 +162,73 @@ class GroundTruthMonitor(LeafSystem):
         return p, marker_err, np.concatenate(img_err), px, out
 
     def _calc_sample(self, context, output):
-        # The quantities of _errors and face_normal_and_centre, both cameras in one go (this
-        # runs once or twice a frame: it is most of the monitor's cost).
-        L = self.layout.slices
+        # The quantities of _errors and face_normal_and_centre, both cameras in one go (the
+        # projection shared with the sensor), concatenated in the layout's order (_FIELDS).
         X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
         x = self._state_in.Eval(context)
         cmd = self._cmd_in.Eval(context)
         status = self._status_in.Eval(context)
-        p = marker_positions(X_WT, self._tool)  # (3, N)
-        d = p - self._goal_p
-        uv, depth = self._stacked.project(p)  # (2 cams, 2, N), (2, N)
-        e = uv - self._goal_px2
-        inside = self._stacked.in_image(uv, depth)
-        X_WF = X_WT @ self._tool.X_TF
-        normal, centre = X_WF[:3, 2], X_WF[:3, 3].copy()
-        dc = self._stacked.p_WC - centre  # (2, 3)
-        y = np.zeros(self.layout.size)
-        y[L["marker_error_m"]] = np.sqrt((d * d).sum(axis=0))
-        img_err = np.sqrt((e * e).sum(axis=1)).ravel()
-        y[L["image_error_px"]] = (
-            img_err if np.isfinite(img_err).all() else np.nan_to_num(img_err, nan=1e6, posinf=1e6)
-        )
-        y[L["visibility_cosine"]] = (dc @ normal) / np.sqrt((dc * dc).sum(axis=1))
-        y[L["out_of_image"]] = (~inside).sum(axis=1)
+        n = self._n
+        stacked = self._stacked
+        p, uv, depth = self._projection(X_WT)  # (3, N), (2 cams, 2, N), (2, N)
+        marker_err, img_err = self._errors_of(X_WT, p, uv)
+        X_WF = X_WT @ self._X_TF
+        normal, centre = X_WF[:3, 2], X_WF[:3, 3]
+        dc = stacked.p_WC - centre  # (2, 3)
         finite_cmd = bool(np.isfinite(cmd).all())
-        y[L["nan_command"]] = float(not finite_cmd)
-        y[L["joint_speed"]] = np.abs(x[self._n :])
-        y[L["q"]] = x[: self._n]
-        y[L["command"]] = cmd if finite_cmd else np.nan_to_num(cmd)
-        y[L["centre"]] = centre
-        y[L["tool_rotation"]] = X_WT[:3, :3].ravel()
-        y[L["centre_deviation_m"]] = point_segment_distance(centre, self._c0, self._c1)
-        y[L["true_px"]] = _finite(uv.ravel(), -1e6)
-        y[L["controller_status"]] = status[0]
-        y[L["controller_step_us"]] = status[1]
+        true_px = uv.ravel()
+        if not math.isfinite(true_px.sum()):  # (a shortcut: nan_to_num keeps finite values)
+            true_px = np.nan_to_num(true_px, nan=-1e6)
+        y = np.concatenate(
+            (
+                marker_err,
+                img_err,
+                (dc @ normal) / np.sqrt((dc * dc).sum(axis=1)),  # visibility_cosine
+                self._n_markers - stacked.in_image(uv, depth).sum(axis=1),  # out_of_image
+                (float(not finite_cmd),),  # nan_command
+                np.abs(x[n:]),  # joint_speed
+                x[:n],  # q
+                cmd if finite_cmd else np.nan_to_num(cmd),  # command
+                centre,
+                X_WT[:3, :3].ravel(),  # tool_rotation
+                (self._centre_deviation(centre),),  # centre_deviation_m
+                true_px,
+                status,  # controller_status, controller_step_us
+            ),
+            dtype=float,
+        )
         output.SetFromVector(y)
+
+    def _errors_of(self, X_WT, p, uv):
+        """marker_error_m and image_error_px of the markers ``p`` (3, N), pixels ``uv`` at
+        tool pose X_WT; the last pose's kept (the convergence update asks for them again)."""
+        key = X_WT.tobytes()
+        last_key, errors = self._last_errors
+        if key != last_key:
+            d = p - self._goal_p
+            e = uv - self._goal_px2
+            img_err = np.sqrt((e * e).sum(axis=1)).ravel()
+            if not math.isfinite(img_err.sum()):  # (a shortcut: nan_to_num keeps finite values)
+                img_err = np.nan_to_num(img_err, nan=1e6, posinf=1e6)
+            errors = (np.sqrt((d * d).sum(axis=0)), img_err)
+            self._last_errors = (key, errors)  # one attribute, replaced at once
+        return errors
+
+    def _centre_deviation(self, centre) -> float:
+        """point_segment_distance(centre, c0, c1), the segment's constants computed once."""
+        a, ab, L2 = self._c0, self._c01, self._c01_L2
+        s = 0.0 if L2 < 1e-12 else min(max(float((centre - a) @ ab) / L2, 0.0), 1.0)
+        e = centre - (a + s * ab)
+        return math.sqrt(float(e @ e))
+
+    def _convergence_errors(self, context):
+        """The sample's marker_error_m and image_error_px at ``context`` (they depend on the
+        tool pose only): those of the logger's sample at this frame when the pose is the same
+        (the kinematic loop), else computed (the dynamic loop, where the update sees the
+        plant after its step at this time and the logger before it)."""
+        X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
+        p, uv, _ = self._projection(X_WT)
+        return self._errors_of(X_WT, p, uv)
 
     def converged_at(self, context) -> float:
         """Start of the held convergence (s), or -1 when not converged."""
@@ -179,12 +236,10 @@ class GroundTruthMonitor(LeafSystem):
 
     def _update(self, context, discrete_state):
         image_tol, marker_tol, hold = self._tol
-        y = self._sample.Eval(context)
-        L = self.layout.slices
-        marker_err, img_err = y[L["marker_error_m"]], y[L["image_error_px"]]
+        marker_err, img_err = self._convergence_errors(context)
         hold_start, converged_at = context.get_discrete_state(self._conv).get_value()
         t = context.get_time()
-        ok = bool(np.max(marker_err) <= marker_tol and np.max(img_err) <= image_tol)
+        ok = bool(marker_err.max() <= marker_tol and img_err.max() <= image_tol)
         if converged_at < 0:
             if not ok:
                 hold_start = -1.0

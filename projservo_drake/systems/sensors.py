@@ -17,7 +17,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from projservo_drake.observations import observation_size, pack_observation
-from projservo_drake.rig import PinholeCamera, StackedCameras
+from projservo_drake.rig import MarkerProjection, PinholeCamera
 from projservo_drake.world import ToolGeometry, face_normal_and_centre, marker_positions
 
 
@@ -110,10 +110,14 @@ class StereoSensor(LeafSystem):
         """With ``unrestricted``: writes the sensor's other state after a capture."""
 
     def _push(self, context, new) -> np.ndarray:
-        new = np.array(new, dtype=float)
-        new[-1] = context.get_time()
+        # The ring shifted by one capture, ``new`` (t_capture stamped) last: one array.
         ring = context.get_discrete_state(self._ring).get_value()
-        return np.concatenate([ring[self._size :], new])
+        size = self._size
+        out = np.empty(ring.shape[0])
+        out[:-size] = ring[size:]
+        out[-size:] = new
+        out[-1] = context.get_time()
+        return out
 
     def _discrete(self, context, discrete_state):
         ring = self._push(context, self.measure(context))
@@ -136,7 +140,9 @@ class IdealStereoSensor(StereoSensor):
     Output ``observations``: see :class:`StereoSensor`.
 
     Pixel noise is drawn from a generator seeded by ``(seed, frame index)``, so
-    a run is reproducible without a random state.
+    a run is reproducible without a random state. projection: a
+    :class:`~projservo_drake.rig.MarkerProjection` of these cameras and markers to share
+    (with the monitor), else its own.
     """
 
     def __init__(
@@ -149,11 +155,16 @@ class IdealStereoSensor(StereoSensor):
         latency_frames: int = 1,
         noise_px: float = 0.0,
         seed: int = 0,
+        projection: MarkerProjection | None = None,
     ):
         super().__init__(n_markers=tool.n_markers, rate_hz=rate_hz, latency_frames=latency_frames)
         self._cameras = cameras
-        self._stacked = StackedCameras(cameras)
+        # The noise-free projection of the markers; shared with the monitor by the loop.
+        self._projection = projection or MarkerProjection(cameras, tool.p_TM)
+        self._stacked = self._projection.stacked
         self._tool = tool
+        self._X_TF = tool.X_TF
+        self._off_face = ~np.asarray(tool.on_face, bool)
         self._body_index = int(tool_body_index)
         self._noise = float(noise_px)
         self._seed = int(seed)
@@ -162,17 +173,26 @@ class IdealStereoSensor(StereoSensor):
         )
 
     def measure(self, context) -> np.ndarray:
-        # capture() with both cameras projected together (rig.StackedCameras): the same pixels
+        # capture() with both cameras projected together (rig.StackedCameras) and the
+        # observation packed in place (observations.pack_observation's layout): the same pixels
         # to rounding, the same noise draws (camera 1's then camera 2's) and validity.
         X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
-        frame = self.frame_index(context.get_time())
-        tool = self._tool
-        p_W = marker_positions(X_WT, tool)
-        normal, centre = face_normal_and_centre(X_WT, tool)
-        uv, depth = self._stacked.project(p_W)  # (2, 2, N), (2, N)
+        stacked = self._stacked
+        uv, depth = self._projection(X_WT)[1:]  # (2, 2, N), (2, N), read-only
+        X_WF = X_WT @ self._X_TF  # world.face_normal_and_centre
         if self._noise > 0:
-            rng = np.random.default_rng([self._seed, frame])
+            rng = np.random.default_rng([self._seed, self.frame_index(context.get_time())])
             uv = uv + rng.normal(0.0, self._noise, size=uv.shape)
-        valid = self._stacked.in_image(uv, depth)
-        valid[(self._stacked.p_WC - centre) @ normal <= 0] &= ~tool.on_face
-        return pack_observation(uv[0], uv[1], valid[0], valid[1], 0.0)
+        valid = stacked.in_image(uv, depth)  # (2, N)
+        away = (stacked.p_WC - X_WF[:3, 3]) @ X_WF[:3, 2] <= 0
+        if away.any():
+            valid[away] &= self._off_face
+        N = self._n
+        obs = np.empty(self._size)
+        pixels = obs[: 4 * N].reshape(uv.shape)
+        pixels[...] = uv
+        if not valid.all():
+            np.copyto(pixels, np.nan, where=~valid[:, None, :])
+        obs[4 * N : 6 * N] = valid.ravel()
+        obs[-1] = 0.0
+        return obs
