@@ -23,7 +23,14 @@ short (numba's LAPACK bindings take seconds each to compile).
 
 Written for a short compile: loops over plain indexing and small shared helpers with run-time
 sizes, no slice assignment, array arithmetic or sorting (each drags in numba overloads that cost
-seconds of compilation).
+seconds of compilation). What else the compile time depends on (issue 18, measured): every
+subscript costs milliseconds of typing and lowering (sums as loops, entries read once); each
+helper is compiled once per distinct argument types, so its call sites pass the same ones (no
+constant where another site passes a variable, no counter that starts as the literal 0, which
+type inference tries first); helpers have no Python wrapper (``_PY_IN``, ``_NP_IN``); Python's
+``max``, ``min``, ``int(bool)``, ``np.full`` are one more overload each (``_pymax``, ``_pymin``,
+explicit code instead); and a kernel's LLVM module holds every helper it calls, optimized again
+there, so a run-time loop nested in fixed 4 x 4 loops (unrolled 16 times) is put outermost.
 
 Error semantics follow the references: kernels mirroring Python-float code use numba's
 ``error_model="python"`` (a float division by zero raises ZeroDivisionError, as the reference
@@ -43,6 +50,12 @@ from projservo_drake.projective._jit import kernel
 
 _PY = {"error_model": "python"}
 _NP = {"error_model": "numpy"}
+# The helpers (a leading underscore) are called by kernels only, never from Python: compiled
+# without the Python and C wrappers that a kernel called from Python needs (about a third of a
+# small helper's compile time, and less code for every kernel that links it in).
+_INNER = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+_PY_IN = dict(_PY, **_INNER)
+_NP_IN = dict(_NP, **_INNER)
 
 # Mechanism status codes, in the order of partition._STATUS_NAMES.
 OK, NOT_REACHABLE, SINGULAR, DEGENERATE = 0, 1, 2, 3
@@ -54,17 +67,17 @@ _TWO_PI = 2.0 * math.pi
 # --- scalar and 4-vector helpers ------------------------------------------------------------
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _pymax(a, b):
     return b if b > a else a
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _pymin(a, b):
     return b if b < a else a
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _ndiv(a, b):
     """a / b with numpy's semantics (inf or NaN for b == 0, no exception)."""
     if b == 0.0:
@@ -74,7 +87,7 @@ def _ndiv(a, b):
     return a / b
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _dot(x, y):
     acc = 0.0
     for i in range(x.shape[0]):
@@ -82,7 +95,7 @@ def _dot(x, y):
     return acc
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _mv(H, x, out):
     """out = H x (the order of projective._floats.mat_vec)."""
     for i in range(H.shape[0]):
@@ -92,7 +105,7 @@ def _mv(H, x, out):
         out[i] = acc
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _vm(x, H, out):
     """out = x^T H (projective._floats.vec_mat)."""
     for j in range(H.shape[1]):
@@ -102,7 +115,7 @@ def _vm(x, H, out):
         out[j] = acc
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _mm(A, B, out):
     """out = A B (out distinct from A and B)."""
     for r in range(A.shape[0]):
@@ -113,20 +126,25 @@ def _mm(A, B, out):
             out[r, c] = acc
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _copy(x, out):
     for i in range(x.shape[0]):
         out[i] = x[i]
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _eye(out):
-    for r in range(out.shape[0]):
-        for c in range(out.shape[1]):
-            out[r, c] = 1.0 if r == c else 0.0
+    # Zeros, then the diagonal: LLVM keeps this small where it is linked in (the loop with a
+    # select on r == c grew to 70 kB of IR in the kernels that link it, re-optimized each time).
+    n0, n1 = out.shape
+    for r in range(n0):
+        for c in range(n1):
+            out[r, c] = 0.0
+    for r in range(n0 if n0 < n1 else n1):
+        out[r, r] = 1.0
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _rotation_exp(s, c1, H, H2, out):
     """out = I + s Ĥ + c1 Ĥ² (lie.rotation_exp with s = sin θ, c1 = 1 - cos θ) [8]."""
     for r in range(4):
@@ -134,22 +152,25 @@ def _rotation_exp(s, c1, H, H2, out):
             out[r, c] = (1.0 if r == c else 0.0) + s * H[r, c] + c1 * H2[r, c]
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _gcross(x, y, z, out):
     """Generalized cross product of three 4-vectors (partition._gcross_l)."""
-    m01 = y[0] * z[1] - y[1] * z[0]
-    m02 = y[0] * z[2] - y[2] * z[0]
-    m03 = y[0] * z[3] - y[3] * z[0]
-    m12 = y[1] * z[2] - y[2] * z[1]
-    m13 = y[1] * z[3] - y[3] * z[1]
-    m23 = y[2] * z[3] - y[3] * z[2]
-    out[0] = -(x[1] * m23 - x[2] * m13 + x[3] * m12)
-    out[1] = x[0] * m23 - x[2] * m03 + x[3] * m02
-    out[2] = -(x[0] * m13 - x[1] * m03 + x[3] * m01)
-    out[3] = x[0] * m12 - x[1] * m02 + x[2] * m01
+    x0, x1, x2, x3 = x[0], x[1], x[2], x[3]  # each entry read once: fewer subscripts to compile
+    y0, y1, y2, y3 = y[0], y[1], y[2], y[3]
+    z0, z1, z2, z3 = z[0], z[1], z[2], z[3]
+    m01 = y0 * z1 - y1 * z0
+    m02 = y0 * z2 - y2 * z0
+    m03 = y0 * z3 - y3 * z0
+    m12 = y1 * z2 - y2 * z1
+    m13 = y1 * z3 - y3 * z1
+    m23 = y2 * z3 - y3 * z2
+    out[0] = -(x1 * m23 - x2 * m13 + x3 * m12)
+    out[1] = x0 * m23 - x2 * m03 + x3 * m02
+    out[2] = -(x0 * m13 - x1 * m03 + x3 * m01)
+    out[3] = x0 * m12 - x1 * m02 + x2 * m01
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _unit(x):
     """x / |x| in place (partition._unit_l)."""
     k = 1.0 / math.sqrt(_dot(x, x))
@@ -160,7 +181,7 @@ def _unit(x):
 # --- small dense linear algebra -------------------------------------------------------------
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _eigh(G, w, V):
     """Eigenvalues w (ascending) and eigenvectors V (columns) of a small symmetric G (kept).
 
@@ -295,7 +316,7 @@ def _eigh(G, w, V):
     return True
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _svd_columns(A, V):
     """One-sided Jacobi (Hestenes) in place: A (m, n) becomes A V with orthogonal columns.
 
@@ -371,7 +392,7 @@ def pinv_solve(J, e, rcond):
         for i in range(r):
             acc += B[i, k] * B[i, k]
         s2[k] = acc
-        smax = max(smax, math.sqrt(acc))
+        smax = _pymax(smax, math.sqrt(acc))  # max(): one compiled helper serves all
     cut = rcond * smax
     for k in range(c):
         if not math.sqrt(s2[k]) > cut:
@@ -394,7 +415,7 @@ def pinv_solve(J, e, rcond):
     return x, finite
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _qr_lstsq(W, y):
     """Least squares ``min |W x - y|`` by Householder QR (LAPACK's dgels): (x (n,), |R_jj| (n,)).
 
@@ -450,7 +471,7 @@ def _qr_lstsq(W, y):
 # --- triangulation (stereo.triangulate_linear) ------------------------------------------------
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _null_vector(A, LU, v):
     """v = the right singular vector of the 4 x 4 A's smallest singular value, by inverse
     iteration: (A^T A)^-1 = A^-1 A^-T with one LU of A (partial pivoting), as accurate as an SVD
@@ -480,6 +501,10 @@ def _null_vector(A, LU, v):
                 LU[i, c] -= f * LU[k, c]
     # A = P^T L U with (P b)_i = b[piv_i]. v holds the iterate; start from A^-1 b, b fixed.
     i0, i1, i2, i3 = 1.0 / LU[0, 0], 1.0 / LU[1, 1], 1.0 / LU[2, 2], 1.0 / LU[3, 3]
+    # The factors as scalars, each read once (fewer subscripts to compile, none in the loop).
+    u01, u02, u03, u12, u13, u23 = LU[0, 1], LU[0, 2], LU[0, 3], LU[1, 2], LU[1, 3], LU[2, 3]
+    l10, l20, l30, l21, l31, l32 = LU[1, 0], LU[2, 0], LU[3, 0], LU[2, 1], LU[3, 1], LU[3, 2]
+    p0, p1, p2, p3 = piv[0], piv[1], piv[2], piv[3]
     b = np.empty(4)
     b[0], b[1], b[2], b[3] = 0.5, -0.3, 0.7, 0.4
     for r in range(4):
@@ -488,22 +513,22 @@ def _null_vector(A, LU, v):
         if step > 0:
             # b = A^-T v: U^T z = v, L^T w = z, b = P^T w (b[piv_i] = w_i).
             z0 = v[0] * i0
-            z1 = (v[1] - LU[0, 1] * z0) * i1
-            z2 = (v[2] - LU[0, 2] * z0 - LU[1, 2] * z1) * i2
-            z3 = (v[3] - LU[0, 3] * z0 - LU[1, 3] * z1 - LU[2, 3] * z2) * i3
-            z2 -= LU[3, 2] * z3
-            z1 -= LU[2, 1] * z2 + LU[3, 1] * z3
-            z0 -= LU[1, 0] * z1 + LU[2, 0] * z2 + LU[3, 0] * z3
-            b[piv[0]], b[piv[1]], b[piv[2]], b[piv[3]] = z0, z1, z2, z3
+            z1 = (v[1] - u01 * z0) * i1
+            z2 = (v[2] - u02 * z0 - u12 * z1) * i2
+            z3 = (v[3] - u03 * z0 - u13 * z1 - u23 * z2) * i3
+            z2 -= l32 * z3
+            z1 -= l21 * z2 + l31 * z3
+            z0 -= l10 * z1 + l20 * z2 + l30 * z3
+            b[p0], b[p1], b[p2], b[p3] = z0, z1, z2, z3
         # x = A^-1 b: L c = P b, U x = c.
-        c0 = b[piv[0]]
-        c1 = b[piv[1]] - LU[1, 0] * c0
-        c2 = b[piv[2]] - LU[2, 0] * c0 - LU[2, 1] * c1
-        c3 = b[piv[3]] - LU[3, 0] * c0 - LU[3, 1] * c1 - LU[3, 2] * c2
+        c0 = b[p0]
+        c1 = b[p1] - l10 * c0
+        c2 = b[p2] - l20 * c0 - l21 * c1
+        c3 = b[p3] - l30 * c0 - l31 * c1 - l32 * c2
         n3 = c3 * i3
-        n2 = (c2 - LU[2, 3] * n3) * i2
-        n1 = (c1 - LU[1, 2] * n2 - LU[1, 3] * n3) * i1
-        n0 = (c0 - LU[0, 1] * n1 - LU[0, 2] * n2 - LU[0, 3] * n3) * i0
+        n2 = (c2 - u23 * n3) * i2
+        n1 = (c1 - u12 * n2 - u13 * n3) * i1
+        n0 = (c0 - u01 * n1 - u02 * n2 - u03 * n3) * i0
         nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
         if not (nn > 0.0 and math.isfinite(nn)):
             return False
@@ -511,14 +536,14 @@ def _null_vector(A, LU, v):
         n0, n1, n2, n3 = n0 * nn, n1 * nn, n2 * nn, n3 * nn
         if n0 * v[0] + n1 * v[1] + n2 * v[2] + n3 * v[3] < 0.0:
             n0, n1, n2, n3 = -n0, -n1, -n2, -n3
-        d = max(abs(n0 - v[0]), abs(n1 - v[1]), abs(n2 - v[2]), abs(n3 - v[3]))
+        d = _pymax(_pymax(_pymax(abs(n0 - v[0]), abs(n1 - v[1])), abs(n2 - v[2])), abs(n3 - v[3]))
         v[0], v[1], v[2], v[3] = n0, n1, n2, n3
         if step > 0 and d <= 1e-14:
             return True
     return False
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _triangulate_point(P1, P2, u1, v1, u2, v2, X, k, A, G, V, w, v, x1, x2):
     """X[:, k] = the oriented unit DLT point of pixels (u1, v1), (u2, v2); returns the larger
     reprojection miss of the two cameras, px (NaN propagates as np.max's). A, G, V (4, 4), w, v
@@ -654,18 +679,22 @@ def point_jacobians(ops_q, M):
     return J
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _image_rows_of(P, M, JM, out, row):
     """out[row], out[row + 1] = J_G(P M) P JM for a point M (4,), its Jacobian JM (4, n) [13]."""
     n = JM.shape[1]
-    m0 = P[0, 0] * M[0] + P[0, 1] * M[1] + P[0, 2] * M[2] + P[0, 3] * M[3]
-    m1 = P[1, 0] * M[0] + P[1, 1] * M[1] + P[1, 2] * M[2] + P[1, 3] * M[3]
-    m2 = P[2, 0] * M[0] + P[2, 1] * M[1] + P[2, 2] * M[2] + P[2, 3] * M[3]
+    m0 = m1 = m2 = 0.0
+    for c in range(4):
+        m0 += P[0, c] * M[c]
+        m1 += P[1, c] * M[c]
+        m2 += P[2, c] * M[c]
     u, v = m0 / m2, m1 / m2
     for j in range(n):
-        p0 = P[0, 0] * JM[0, j] + P[0, 1] * JM[1, j] + P[0, 2] * JM[2, j] + P[0, 3] * JM[3, j]
-        p1 = P[1, 0] * JM[0, j] + P[1, 1] * JM[1, j] + P[1, 2] * JM[2, j] + P[1, 3] * JM[3, j]
-        p2 = P[2, 0] * JM[0, j] + P[2, 1] * JM[1, j] + P[2, 2] * JM[2, j] + P[2, 3] * JM[3, j]
+        p0 = p1 = p2 = 0.0
+        for c in range(4):
+            p0 += P[0, c] * JM[c, j]
+            p1 += P[1, c] * JM[c, j]
+            p2 += P[2, c] * JM[c, j]
         out[row, j] = (p0 - u * p2) / m2
         out[row + 1, j] = (p1 - v * p2) / m2
 
@@ -674,12 +703,20 @@ def _image_rows_of(P, M, JM, out, row):
 def image_jacobians(P, M, J):
     """(N, 2, n): J_G(P M_k) P J[k] for points M (4, N), point Jacobians J (N, 4, n) [13]."""
     N = M.shape[1]
-    out = np.empty((N, 2, J.shape[2]))
+    n = J.shape[2]
+    rows = np.empty((2 * N, n))
     Mk = np.empty(4)
     for k in range(N):
         for r in range(4):
             Mk[r] = M[r, k]
-        _image_rows_of(P, Mk, J[k], out[k], 0)
+        # The rows' index is never a constant, as in stacked_image_rows: one signature of
+        # _image_rows_of (a literal 0 here would compile a second one).
+        _image_rows_of(P, Mk, J[k], rows, 2 * k)
+    out = np.empty((N, 2, n))
+    for k in range(N):
+        for j in range(n):
+            out[k, 0, j] = rows[2 * k, j]
+            out[k, 1, j] = rows[2 * k + 1, j]
     return out
 
 
@@ -697,14 +734,17 @@ def stacked_image_rows(H_bar, ops_q, M_home, P1, P2, m1, m2, g1, g2, use1, use2)
     K = 0
     K1 = 0
     for k in range(N):
-        K += int(use1[k]) + int(use2[k])
-        K1 += int(use1[k])
+        if use1[k]:  # (no int(bool): its overload is one more compile)
+            K += 1
+            K1 += 1
+        if use2[k]:
+            K += 1
     J = np.empty((2 * K, n))
     e = np.empty(2 * K)
     Mh = np.empty(4)
     M = np.empty(4)
     JM = np.empty((4, n))
-    row = 0
+    row = np.int64(0)  # not a literal: see image_jacobians
     for cam in range(2):
         P = P1 if cam == 0 else P2
         use = use1 if cam == 0 else use2
@@ -797,10 +837,11 @@ def face_side(A, face, ai, centre):
     G = np.empty((4, 4))
     for r in range(4):
         for c in range(4):
-            acc = 0.0
-            for k in range(K):
-                acc += F[r, k] * F[c, k]
-            G[r, c] = acc
+            G[r, c] = 0.0
+    for k in range(K):  # k outermost, the sums in the same order (see _mechanisms)
+        for r in range(4):
+            for c in range(4):
+                G[r, c] += F[r, k] * F[c, k]
     w = np.empty(4)
     V = np.empty((4, 4))
     ok = _eigh(G, w, V)
@@ -838,25 +879,28 @@ def face_side(A, face, ai, centre):
     return F, p, c4, ok
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _pixel_gap2(P1, P2, x, y):
     """partition._pixel_gap2: the larger squared pixel distance of x, y over both cameras."""
     worst = 0.0
     for cam in range(2):
         P = P1 if cam == 0 else P2
-        zx = P[2, 0] * x[0] + P[2, 1] * x[1] + P[2, 2] * x[2] + P[2, 3] * x[3]
-        zy = P[2, 0] * y[0] + P[2, 1] * y[1] + P[2, 2] * y[2] + P[2, 3] * y[3]
-        ux = P[0, 0] * x[0] + P[0, 1] * x[1] + P[0, 2] * x[2] + P[0, 3] * x[3]
-        uy = P[0, 0] * y[0] + P[0, 1] * y[1] + P[0, 2] * y[2] + P[0, 3] * y[3]
-        vx = P[1, 0] * x[0] + P[1, 1] * x[1] + P[1, 2] * x[2] + P[1, 3] * x[3]
-        vy = P[1, 0] * y[0] + P[1, 1] * y[1] + P[1, 2] * y[2] + P[1, 3] * y[3]
+        zx = zy = ux = uy = vx = vy = 0.0
+        for k in range(4):
+            xk, yk = x[k], y[k]
+            zx += P[2, k] * xk
+            zy += P[2, k] * yk
+            ux += P[0, k] * xk
+            uy += P[0, k] * yk
+            vx += P[1, k] * xk
+            vy += P[1, k] * yk
         du = ux / zx - uy / zy
         dv = vx / zx - vy / zy
         worst = _pymax(worst, du * du + dv * dv)
     return worst
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _axis_planes(x, y, p1, p2):
     """partition._axis_planes_l: two orthonormal planes p1, p2 through the line of x, y."""
     c = _dot(x, y)
@@ -878,12 +922,7 @@ def _axis_planes(x, y, p1, p2):
     _unit(p2)
 
 
-@kernel(**_PY)
-def _wrap(theta):
-    return math.pi - (math.pi - theta) % _TWO_PI
-
-
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _hinge_root(p0, ps, pc, g0, g1, g2):
     """partition._hinge_root."""
     R = math.hypot(ps, pc)
@@ -898,10 +937,10 @@ def _hinge_root(p0, ps, pc, g0, g1, g2):
     dot = g0 - math.sin(theta) * g1 + (1.0 - math.cos(theta)) * g2
     if dot > best_dot:
         best, best_dot = theta, dot
-    return _wrap(best)
+    return math.pi - (math.pi - best) % _TWO_PI  # wrapped to (-π, π]
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _planar_angle(Hp, Hp2, A, At):
     """partition._planar_angle: θp pooled over the columns of A, At (4, K); Hp, Hp2 (4, 4)."""
     K = A.shape[1]
@@ -929,18 +968,7 @@ def _planar_angle(Hp, Hp2, A, At):
     return math.atan2(ss, sc)
 
 
-@kernel(**_PY)
-def _classify(S, fixing, rtol, singular_rtol):
-    """mechanisms.classify on descending singular values S (n,)."""
-    n = S.shape[0]
-    if S[n - 1] > rtol * S[0]:
-        return NOT_REACHABLE
-    if (n > 1 and S[n - 2] <= singular_rtol * S[0]) or fixing <= singular_rtol:
-        return SINGULAR
-    return OK
-
-
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, status, rows):
     """The three mechanisms [14]-[16] of the partition from their 8 x n Jacobians' Grams.
 
@@ -1002,12 +1030,16 @@ def _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, statu
         for j in range(n):
             S[i, j] = math.sqrt(_pymax(w[n - 1 - j], 0.0))
             VL[i, j] = V[j, 0] * d[j]
+        # The sums over j in the same order, j outermost (a runtime loop inside the 4 x 4 ones
+        # is unrolled 16 times by LLVM: much more code to compile).
         for r in range(4):
             for c in range(4):
-                acc = 0.0
-                for j in range(n):
-                    acc += V[j, 0] * opsd[j, r, c]
-                Hf[i, r, c] = acc
+                Hf[i, r, c] = 0.0
+        for j in range(n):
+            vj = V[j, 0]
+            for r in range(4):
+                for c in range(4):
+                    Hf[i, r, c] += vj * opsd[j, r, c]
     for i in range(3):
         fro = 0.0
         tr2 = 0.0
@@ -1015,7 +1047,14 @@ def _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, statu
             for c in range(4):
                 fro += Hf[i, r, c] * Hf[i, r, c]
                 tr2 += Hf[i, r, c] * Hf[i, c, r]
-        st = _classify(S[i], math.sqrt(fro), rtol, singular_rtol)
+        # mechanisms.classify on the descending singular values S[i]
+        fixing = math.sqrt(fro)
+        if S[i, n - 1] > rtol * S[i, 0]:
+            st = NOT_REACHABLE
+        elif (n > 1 and S[i, n - 2] <= singular_rtol * S[i, 0]) or fixing <= singular_rtol:
+            st = SINGULAR
+        else:
+            st = OK
         k = 0.0
         if st == OK:
             if i == 0:
@@ -1041,7 +1080,7 @@ def _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, statu
     return converged
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _hinge_angle(F, a, a_t, cos_planes, Hr):
     """θr [19]-[21] on the face marker of F (4, K), projected on a, with the widest circle."""
     K = F.shape[1]
@@ -1072,7 +1111,7 @@ def _hinge_angle(F, a, a_t, cos_planes, Hr):
     )
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _pixel_motion(P1, P2, F, R):
     """Largest squared pixel displacement, either camera, of the columns of F (4, K) under R
     (4, 4) (np.max over cameras and markers: NaN propagates)."""
@@ -1101,12 +1140,7 @@ def _pixel_motion(P1, P2, F, R):
 # --- visibility (section 4.2) -----------------------------------------------------------------
 
 
-@kernel(**_PY)
-def _sign(x):
-    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else x)
-
-
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _translation_threshold(a, HtO, O):
     den = _dot(a, HtO)
     num = _dot(a, O)
@@ -1116,9 +1150,9 @@ def _translation_threshold(a, HtO, O):
     return t if math.isfinite(t) else math.inf
 
 
-@kernel(**_PY)
-def _hinge_thresholds(a, Hr, O, out, at):
-    """visibility._hinge_thresholds into out[at], out[at + 1]."""
+@kernel(**_PY_IN)
+def _hinge_thresholds(a, Hr, O):
+    """visibility._hinge_thresholds: (θ0^-, θ0^+)."""
     HO = np.empty(4)
     H2O = np.empty(4)
     _mv(Hr, O, HO)
@@ -1129,12 +1163,11 @@ def _hinge_thresholds(a, Hr, O, out, at):
     pc = -aH2O
     R = math.hypot(ps, pc)
     if R == 0.0 or abs(p0) >= R:
-        out[at], out[at + 1] = -math.inf, math.inf
-        return
+        return -math.inf, math.inf
     phi = math.atan2(ps, pc)
     dd = math.acos(-p0 / R)
     r1, r2 = (phi + dd) % _TWO_PI, (phi - dd) % _TWO_PI
-    out[at], out[at + 1] = _pymax(r1, r2) - _TWO_PI, _pymin(r1, r2)
+    return _pymax(r1, r2) - _TWO_PI, _pymin(r1, r2)
 
 
 @kernel(**_PY)
@@ -1161,7 +1194,8 @@ def visibility_thresholds(a, Ht, Hr, theta_r, tau, hinge_deg, O):
         for i in range(4):
             Ok[i] = O[k, i]
         _mv(Ht, Ok, HtO)
-        signs[k] = _sign(_dot(a, Ok))
+        aO = _dot(a, Ok)
+        signs[k] = 1.0 if aO > 0.0 else (-1.0 if aO < 0.0 else aO)  # np.sign
         # _first_positive: the smallest positive value, else inf.
         v = _translation_threshold(a, HtO, Ok)
         if v > 0.0:
@@ -1172,10 +1206,10 @@ def visibility_thresholds(a, Ht, Hr, theta_r, tau, hinge_deg, O):
         if hinge_deg:
             th[0], th[1], th[2], th[3] = -math.inf, math.inf, -math.inf, math.inf
         else:
-            _hinge_thresholds(a, Hr, Ok, th, 0)
+            th[0], th[1] = _hinge_thresholds(a, Hr, Ok)
             for i in range(4):
                 Ot[i] = Ok[i] - tau * HtO[i]
-            _hinge_thresholds(a, Hr, Ot, th, 2)
+            th[2], th[3] = _hinge_thresholds(a, Hr, Ot)
         if k == 0:
             out[2], out[3], out[4], out[5] = th[0], th[1], th[2], th[3]
         else:
@@ -1184,7 +1218,7 @@ def visibility_thresholds(a, Ht, Hr, theta_r, tau, hinge_deg, O):
     return out, signs
 
 
-@kernel(**_PY)
+@kernel(**_PY_IN)
 def _rotation_threshold(aO, aHO, aH2O, sign, level):
     q0 = sign * (aO + aH2O) - level
     qs = -sign * aHO
@@ -1232,7 +1266,7 @@ def fused_rotation_thresholds(a, Hs, Ht, tau, O, margin):
         for i in range(4):
             Ok[i] = O[k, i]
         aO = _dot(a, Ok)
-        s = _sign(aO)
+        s = 1.0 if aO > 0.0 else (-1.0 if aO < 0.0 else aO)  # np.sign
         level = margin * abs(aO)
         h = _rotation_threshold(aO, _dot(aH, Ok), _dot(aH2, Ok), s, level)
         t = _rotation_threshold(_dot(t0, Ok), _dot(t1, Ok), _dot(t2, Ok), s, level)
@@ -1312,13 +1346,15 @@ def fused_rotation(theta_r, theta_p, q_r, H_r, q_p, H_p, ops_q, rank_rtol):
     for r in range(4):
         for c in range(4):
             b[4 * r + c] = Hf[r, c]
-            for j in range(n):
+    for j in range(n):  # (j outermost: a runtime loop inside the 4 x 4 ones is unrolled 16 times)
+        for r in range(4):
+            for c in range(4):
                 W[4 * r + c, j] = ops_q[j, r, c]
     x, rd = _qr_lstsq(W, b)
     rmin, rmax = rd[0], rd[0]
     for j in range(1, n):
-        rmin = min(rmin, rd[j])
-        rmax = max(rmax, rd[j])
+        rmin = _pymin(rmin, rd[j])
+        rmax = _pymax(rmax, rd[j])
     code = 0 if rmin > rank_rtol * rmax else 1
     for j in range(n):
         if not math.isfinite(x[j]):
@@ -1659,7 +1695,7 @@ def fit_layout(N: int) -> tuple:
     return 0, 5, 21, 37, 37 + 4 * N, 37 + 6 * N, 37 + 8 * N, 73 + 8 * N
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _se3_exp(xi, T):
     """T (4, 4) = exp(ξ^) of ξ = (ω, v) (6,), Rodrigues (structure_fit.se3_exp)."""
     w0, w1, w2 = xi[0], xi[1], xi[2]
@@ -1670,7 +1706,9 @@ def _se3_exp(xi, T):
         th = math.sqrt(t2)
         s, co = math.sin(th), math.cos(th)
         a, b, c = s / th, (1.0 - co) / t2, (th - s) / (t2 * th)
-    W = np.zeros((3, 3))
+    W = np.empty((3, 3))
+    for r in range(3):
+        W[r, r] = 0.0
     W[0, 1], W[0, 2], W[1, 0], W[1, 2], W[2, 0], W[2, 1] = -w2, w1, w2, -w0, -w1, w0
     W2 = np.empty((3, 3))
     _mm(W, W, W2)
@@ -1685,7 +1723,7 @@ def _se3_exp(xi, T):
     T[3, 3] = 1.0
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _solve(A, b, x, LU, piv):
     """x = A^-1 b by LU with partial pivoting (LAPACK's dgesv: the first largest pivot);
     returns False on an exactly zero pivot (numpy's LinAlgError)."""
@@ -1720,7 +1758,7 @@ def _solve(A, b, x, LU, piv):
     return True
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _fit_linearize(T, X0, Pg, m, w, u, A, b):
     """Pixels u (2, 2, N) of the markers X0 (3, N) moved by T; J^T W J into A (6, 6), J^T W e
     into b (6,) for the left perturbation (ω, v), e = u - m; returns the cost Σ w e²
@@ -1769,14 +1807,20 @@ def _fit_linearize(T, X0, Pg, m, w, u, A, b):
     return cost
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _kabsch(X0, idx, K, X, T):
     """T (4, 4) the rigid motion minimizing Σ |R X0[:, idx_j] + t - X[:, j]|² (j < K; X0 (3, N),
     X (3, K)) (structure_fit.kabsch): the SVD of the cross-covariance by one-sided Jacobi, the
     singular vector of the smallest singular value completed as the cross product of the two
     others (defined when the points are coplanar too)."""
-    c0 = np.zeros(3)
-    c = np.zeros(3)
+    c0 = np.empty(3)  # (np.empty and loops: np.zeros is two more overloads to compile here)
+    c = np.empty(3)
+    H = np.empty((3, 3))
+    for r in range(3):
+        c0[r] = 0.0
+        c[r] = 0.0
+        for q in range(3):
+            H[r, q] = 0.0
     for j in range(K):
         for r in range(3):
             c0[r] += X0[r, idx[j]]
@@ -1784,7 +1828,6 @@ def _kabsch(X0, idx, K, X, T):
     for r in range(3):
         c0[r] /= K
         c[r] /= K
-    H = np.zeros((3, 3))
     for j in range(K):
         for r in range(3):
             d = X[r, j] - c[r]
@@ -1800,12 +1843,14 @@ def _kabsch(X0, idx, K, X, T):
     for k in range(1, 3):
         if s[k] < s[km]:
             km = k
-    ka, kb = (1, 2) if km == 0 else ((0, 2) if km == 1 else (0, 1))
+    ka = 1 if km == 0 else 0  # the two others, ascending (scalars: no tuple to iterate)
+    kb = 1 if km == 2 else 2
     U = np.empty((3, 3))
-    for k in (ka, kb):
-        inv = 1.0 / s[k]
-        for r in range(3):
-            U[r, k] = H[r, k] * inv
+    inv_a = 1.0 / s[ka]
+    inv_b = 1.0 / s[kb]
+    for r in range(3):
+        U[r, ka] = H[r, ka] * inv_a
+        U[r, kb] = H[r, kb] * inv_b
     U[0, km] = U[1, ka] * U[2, kb] - U[2, ka] * U[1, kb]
     U[1, km] = U[2, ka] * U[0, kb] - U[0, ka] * U[2, kb]
     U[2, km] = U[0, ka] * U[1, kb] - U[1, ka] * U[0, kb]
@@ -1825,7 +1870,7 @@ def _kabsch(X0, idx, K, X, T):
     T[3, 3] = 1.0
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _fit_start(P1, P2, G, X0, m1, m2, use, T):
     """The triangulated start (structure_fit.MarkerStructure.start) into T; returns the number
     of markers it used (fewer than 3: no start)."""
@@ -1838,8 +1883,11 @@ def _fit_start(P1, P2, G, X0, m1, m2, use, T):
     Y = np.empty(4)
     both = 0
     for i in range(N):
-        both += int(use[0, i] and use[1, i])
-    K = 0
+        if use[0, i] and use[1, i]:
+            both += 1
+    # int64 from the start: a literal 0 would have type inference compile _kabsch once more for
+    # K's first type, Literal[int](0), before the loop widens it.
+    K = np.int64(0)
     for i in range(N):
         if not (use[0, i] and use[1, i]):
             continue
@@ -1862,7 +1910,7 @@ def _fit_start(P1, P2, G, X0, m1, m2, use, T):
     return K
 
 
-@kernel(**_NP)
+@kernel(**_NP_IN)
 def _fit_lm(T, X0, Pg, m, w, rows, max_iterations, u, A, b, Tn, un, An, bn, S, delta, E, LU,
             piv, ev, EV):  # fmt: skip
     """Levenberg-Marquardt on T in place (structure_fit.MarkerStructure._levenberg_marquardt);
@@ -2004,7 +2052,8 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
         for i in range(N):
             rows[i] = use[0, i] or use[1, i]
             for cam in range(2):
-                used += int(use[cam, i])
+                if use[cam, i]:
+                    used += 1
                 w[cam, i] = weight[cam, i] if use[cam, i] else 0.0
                 for a in range(2):
                     mz[cam, a, i] = m[cam, a, i] if use[cam, i] else 0.0
@@ -2032,7 +2081,9 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
     if code == FIT_REFERENCE:
         return np.empty(0)
     if packed and code != FIT_OK:
-        return np.full(1, float(code))  # the caller triangulates (not here: compile time)
+        res = np.empty(1)  # the caller triangulates (not here: compile time)
+        res[0] = code
+        return res
     out[0] = code
     out[1] = count
     if code != FIT_OK:
@@ -2072,7 +2123,8 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
     used = 0
     for cam in range(2):
         for i in range(N):
-            used += int(use[cam, i])
+            if use[cam, i]:
+                used += 1
     out[4] = math.sqrt(acc / used / 2.0)
     for r in range(4):
         for c in range(4):
