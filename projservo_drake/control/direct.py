@@ -385,6 +385,39 @@ def generator_inputs(
     )  # fmt: skip
 
 
+class GeneratorInputs:
+    """:func:`generator_inputs` with the arguments that are constant over a run bound once.
+
+    ``GeneratorInputs(kinematics, P1=, P2=, M_home=, on_face=, gate2=, centre=)(A, valid,
+    valid_target, q)`` is ``generator_inputs(kinematics, A, valid, valid_target, q, **bound)``
+    (the TrajectoryGenerator's call, once a frame).
+    """
+
+    def __init__(self, kinematics, *, P1, P2, M_home, on_face, gate2, centre=-1):
+        self._kinematics = kinematics
+        self._kw = dict(P1=P1, P2=P2, M_home=M_home, on_face=on_face, gate2=gate2, centre=centre)
+        gate = gate2 is not None
+        self._pre = kinematics.kernel_arrays()
+        self._post = (_c64(P1), _c64(P2), _c64(M_home), np.ascontiguousarray(on_face, bool),
+                      gate, float(gate2) if gate else 0.0, int(centre))  # fmt: skip
+
+    def __call__(self, A, valid, valid_target, q) -> tuple:
+        """``(code, A, H̄, ops_q, use, face)`` as :func:`generator_inputs`."""
+        if _jit.ENABLED:
+            A = _c64(A)
+            try:
+                code, H_bar, ops, use, face = _pkernels.generator_inputs(
+                    A, valid, valid_target, q, *self._pre, *self._post
+                )
+            except _pkernels.TypingError:  # not arrays of those types: the general path
+                code = 3
+            if code == INPUTS_NAN:
+                return code, A, None, None, use, face
+            if code != 3:
+                return code, A, H_bar, ops, use, face
+        return generator_inputs(self._kinematics, A, valid, valid_target, q, **self._kw)
+
+
 def generator_inputs_reference(
     kinematics, A, valid, valid_target, q, *, P1, P2, M_home, on_face, gate2, centre=-1
 ) -> tuple:

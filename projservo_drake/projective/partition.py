@@ -453,9 +453,10 @@ _LAYOUTS = {}
 
 
 def _layout(n: int) -> tuple:
+    """partition_layout(n)'s offsets after the first (codes at 0), computed once per n."""
     L = _LAYOUTS.get(n)
     if L is None:
-        L = _LAYOUTS[n] = _kernels.partition_layout(n)
+        L = _LAYOUTS[n] = _kernels.partition_layout(n)[1:]
     return L
 
 
@@ -463,7 +464,7 @@ def partition_from_kernel(out, n: int) -> Partition:
     """The Partition of the partition kernel's flat output (the start of
     projective._kernels.partition_fused's), built without the frozen dataclasses' ``__init__``
     (the control loop builds one Partition and three Mechanisms per frame)."""
-    _, a_q, a_h, a_s, a_v, a_e, end = _layout(n)[1:]
+    _, a_q, a_h, a_s, a_v, a_e, end = _layout(n)
     c = out[:a_q].tolist()
     Q = out[a_q:a_h].reshape(3, n)
     Qb = out[a_q:a_h].reshape(3, n, 1)

@@ -23,8 +23,8 @@ from projservo_drake.control.direct import (
     INPUTS_OK,
     FusedBranch,
     FusedPartition,
+    GeneratorInputs,
     Reference,
-    generator_inputs,
     guard_fused_rotation,
 )
 from projservo_drake.control.finish import FinishState, finish_step, image_gap_px, nearness
@@ -147,9 +147,15 @@ class TrajectoryGenerator(LeafSystem):
         self._guard_margin = float(config.fused_visibility_margin) if needs_guard else None
         self._target_memo = {}
         self._target_key = self._target_points = None
-        # The partition, the fused rotation, the visibility thresholds and directTWO's guard
-        # in one call (control.direct.FusedPartition).
+        # The finite check, kinematics and prediction gate in one call (control.direct.
+        # GeneratorInputs); the partition, the fused rotation, the visibility thresholds and
+        # directTWO's guard in another (control.direct.FusedPartition).
         centre = config.centre_marker
+        self._frame_inputs = GeneratorInputs(
+            model.kinematics, P1=self._P1, P2=self._P2, M_home=self._M_home,
+            on_face=self._on_face, gate2=self._gate2 if self._gate > 0.0 else None,
+            centre=centre,
+        )  # fmt: skip
         self._fused = FusedPartition(
             P1=self._P1, P2=self._P2, optical_centres=self._centres, a_inf=self._a_inf,
             centre=None if centre < 0 else centre, guard_margin=self._guard_margin,
@@ -219,11 +225,7 @@ class TrajectoryGenerator(LeafSystem):
         # detection that happens to lie on its epipolar line passes the reconstruction's test;
         # the model's prediction at the measured joints catches it (the gate allows for the
         # motion during the latency).
-        code, A, H_bar, ops_q, use, face = generator_inputs(
-            self._model.kinematics, A, valid, valid_target, q, P1=self._P1, P2=self._P2,
-            M_home=self._M_home, on_face=self._on_face,
-            gate2=self._gate2 if self._gate > 0.0 else None, centre=centre,
-        )  # fmt: skip
+        code, A, H_bar, ops_q, use, face = self._frame_inputs(A, valid, valid_target, q)
         if code == INPUTS_NAN:
             return Guidance(ControllerStatus.NAN_INPUT)
         if code != INPUTS_OK:

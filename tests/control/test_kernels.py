@@ -302,6 +302,18 @@ def test_generator_inputs_equal_the_reference(seed, gate, centre):
     assert k[5].dtype == np.int64
 
 
+@SETTINGS
+@given(seed=seeds, gate=st.sampled_from([None, 400.0]), centre=st.sampled_from([-1, 4]))
+def test_bound_generator_inputs_equal_generator_inputs(seed, gate, centre):
+    """GeneratorInputs (the generator's call, constants bound once) is generator_inputs."""
+    kin, A, valid, valid_t, q, kw = _inputs_task(seed)
+    k = direct.GeneratorInputs(kin, gate2=gate, centre=centre, **kw)(A, valid, valid_t, q)
+    r = direct.generator_inputs(kin, A, valid, valid_t, q, gate2=gate, centre=centre, **kw)
+    assert k[0] == r[0]
+    for a, b in zip(k[1:], r[1:]):
+        assert (a is None and b is None) or np.array_equal(a, b)
+
+
 def test_generator_inputs_codes():
     """Each code from a case built for it, on both paths (not just kernel == reference)."""
     kin, _, _, _, _, kw = _inputs_task(3)
