@@ -311,7 +311,9 @@ def test_bound_generator_inputs_equal_generator_inputs(seed, gate, centre):
     r = direct.generator_inputs(kin, A, valid, valid_t, q, gate2=gate, centre=centre, **kw)
     assert k[0] == r[0]
     for a, b in zip(k[1:], r[1:]):
-        assert (a is None and b is None) or np.array_equal(a, b)
+        assert (a is None) == (b is None)
+        if a is not None:
+            np.testing.assert_array_equal(a, b)  # (NaN where NaN)
 
 
 def test_generator_inputs_codes():
