@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from projservo_drake.projective._jit import kernel
-from projservo_drake.projective._kernels import _pymax
+from projservo_drake.projective._kernels import _NP_IN, _pymax
 
 # Components whose rate is held at 0, by FusedBranch code: ROTATION_FIRST holds τ,
 # TRANSLATION_FIRST holds θr (control.direct.direct_two).
@@ -102,6 +102,18 @@ def image_gap(P1, P2, A, At, use):
     return math.sqrt(worst)
 
 
+@kernel(**_NP_IN)
+def _nan_to_num(x, nan):
+    """np.nan_to_num(x, nan=nan) of one float: NaN as ``nan``, ±inf as the largest floats."""
+    if x != x:
+        return nan
+    if x > 1.7976931348623157e308:
+        return 1.7976931348623157e308
+    if x < -1.7976931348623157e308:
+        return -1.7976931348623157e308
+    return x
+
+
 @kernel(error_model="numpy")
 def truth_sample(X_WT, p, uv, depth, state, command, status, goal_p, goal_px, X_TF, p_WC, bounds,
                  c0, c01, c01_L2):  # fmt: skip
@@ -170,14 +182,7 @@ def truth_sample(X_WT, p, uv, depth, state, command, status, goal_p, goal_px, X_
         y[i] = state[j]
         i += 1
     for j in range(n):  # command (np.nan_to_num's values when not finite)
-        c = command[j]
-        if c != c:
-            c = 0.0
-        elif c > 1.7976931348623157e308:
-            c = 1.7976931348623157e308
-        elif c < -1.7976931348623157e308:
-            c = -1.7976931348623157e308
-        y[i] = c
+        y[i] = _nan_to_num(command[j], 0.0)
         i += 1
     for r in range(3):  # centre
         y[i] = ce[r]
@@ -199,14 +204,7 @@ def truth_sample(X_WT, p, uv, depth, state, command, status, goal_p, goal_px, X_
     for cam in range(k):  # true_px (np.nan_to_num(nan=-1e6)'s values)
         for r in range(2):
             for m in range(N):
-                u = uv[cam, r, m]
-                if u != u:
-                    u = -1e6
-                elif u > 1.7976931348623157e308:
-                    u = 1.7976931348623157e308
-                elif u < -1.7976931348623157e308:
-                    u = -1.7976931348623157e308
-                y[i] = u
+                y[i] = _nan_to_num(uv[cam, r, m], -1e6)
                 i += 1
     y[i] = status[0]
     y[i + 1] = status[1]
