@@ -164,37 +164,20 @@ def test_a_goal_that_changes_between_updates_is_read_anew(bench):
     goals = [obs_at(q0 + np.radians(d)) for d in ([0, 0, 0, 10, -10, 15], [5, 0, 0, 0, 0, -20])]
     block = _block(StackedPinv, setup, s)
     for goal in goals + goals[:1]:
-        c = block.CreateDefaultContext()
-        for name, v in (
-            ("observations", obs),
-            ("goal_observations", goal),
-            ("joint_positions", q0),
-        ):
-            block.GetInputPort(name).FixValue(c, v)
-        cmd = block.GetOutputPort("joint_velocity_command").Eval(_updated(block, c))
-        fresh = _block(StackedPinv, setup, s)
-        c2 = fresh.CreateDefaultContext()
-        for name, v in (
-            ("observations", obs),
-            ("goal_observations", goal),
-            ("joint_positions", q0),
-        ):
-            fresh.GetInputPort(name).FixValue(c2, v)
-        np.testing.assert_array_equal(
-            cmd, fresh.GetOutputPort("joint_velocity_command").Eval(_updated(fresh, c2))
-        )
+        cmd, _ = _updated(block, obs, goal, q0)
+        fresh_cmd, _ = _updated(_block(StackedPinv, setup, s), obs, goal, q0)
+        np.testing.assert_array_equal(cmd, fresh_cmd)
         assert np.linalg.norm(cmd) > 0
     bad = goals[1].copy()
     bad[3] = np.nan  # a seen pixel of camera 1
-    c = block.CreateDefaultContext()
-    for name, v in (("observations", obs), ("goal_observations", bad), ("joint_positions", q0)):
-        block.GetInputPort(name).FixValue(c, v)
-    c = _updated(block, c)
-    assert ControllerStatus(int(block.GetOutputPort("status").Eval(c)[0])) == (
-        ControllerStatus.NAN_INPUT
-    )
+    assert _updated(block, obs, bad, q0)[1] == ControllerStatus.NAN_INPUT
 
 
-def _updated(block, ctx):
+def _updated(block, obs, goal, q):
+    """(command, status) of a block without a generator after one update on these inputs."""
+    ctx = block.CreateDefaultContext()
+    for name, v in (("observations", obs), ("goal_observations", goal), ("joint_positions", q)):
+        block.GetInputPort(name).FixValue(ctx, v)
     ctx.SetDiscreteState(block.EvalUniquePeriodicDiscreteUpdate(ctx))
-    return ctx
+    status = ControllerStatus(int(block.GetOutputPort("status").Eval(ctx)[0]))
+    return block.GetOutputPort("joint_velocity_command").Eval(ctx), status
