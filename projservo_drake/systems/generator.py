@@ -161,6 +161,8 @@ class TrajectoryGenerator(LeafSystem):
             centre=None if centre < 0 else centre, guard_margin=self._guard_margin,
         )  # fmt: skip
         self.layout = GuidanceLayout(self._n)
+        if tuple(self.layout.slices) != _GUIDANCE_FIELDS:
+            raise AssertionError("GuidanceLayout and TrajectoryGenerator._guidance_vector disagree")
         size = points_size(self._N)
         self._pts = self.DeclareVectorInputPort("points", size)
         self._target = self.DeclareVectorInputPort("target_points", size)
@@ -396,6 +398,9 @@ class TrajectoryGenerator(LeafSystem):
 
 
 _ZEROS8 = (0.0,) * 8
+#: The guidance vector's fields in the order _guidance_vector builds them (GuidanceLayout's).
+_GUIDANCE_FIELDS = ("status", "errors", "q_t", "q_r", "q_p", "q_s", "thresholds", "e_ref",
+                    "de_ref", "t_capture", "compute_us", "guard", "finish")  # fmt: skip
 
 
 def _clip9(x: float) -> float:
