@@ -370,8 +370,8 @@ def generator_inputs(
         gate = gate2 is not None
         try:  # the model's arrays and the input ports' vectors are float64; bool masks
             code, H_bar, ops, use, face = _pkernels.generator_inputs(
-                A, valid, valid_target, _c64(q), *kinematics.kernel_arrays(), P1, P2, M_home,
-                on_face, gate, float(gate2) if gate else 0.0, int(centre),
+                A, _mask(valid), _mask(valid_target), _c64(q), *kinematics.kernel_arrays(), P1,
+                P2, M_home, _mask(on_face), gate, float(gate2) if gate else 0.0, int(centre),
             )  # fmt: skip
         except _pkernels.TypingError:  # not arrays of those types: the reference takes them
             code = 3
@@ -383,6 +383,11 @@ def generator_inputs(
         kinematics, A, valid, valid_target, q, P1=P1, P2=P2, M_home=M_home, on_face=on_face,
         gate2=gate2, centre=centre,
     )  # fmt: skip
+
+
+def _mask(x) -> np.ndarray:
+    """x as a C-contiguous bool array (no copy when it is one)."""
+    return np.ascontiguousarray(x, dtype=bool)
 
 
 class GeneratorInputs:
@@ -407,7 +412,7 @@ class GeneratorInputs:
             A = _c64(A)
             try:
                 code, H_bar, ops, use, face = _pkernels.generator_inputs(
-                    A, valid, valid_target, q, *self._pre, *self._post
+                    A, _mask(valid), _mask(valid_target), _c64(q), *self._pre, *self._post
                 )
             except _pkernels.TypingError:  # not arrays of those types: the general path
                 code = 3
@@ -541,9 +546,11 @@ class FusedPartition:
         if _jit.ENABLED and self._args is not None:
             P1, P2, centre, pixel_tol, rtol, srtol, ai = self._args
             try:
+                # (no copies for the loop's arrays; other dtypes or layouts would be compiled
+                # anew by numba)
                 out = _pkernels.partition_fused(
-                    A, face, ops_q, P1, P2, centre, pixel_tol, rtol, srtol, ai, target.F,
-                    target.vec, True, *self._tail,
+                    _c64(A), _partition._face_index(face), _c64(ops_q), P1, P2, centre,
+                    pixel_tol, rtol, srtol, ai, target.F, target.vec, True, *self._tail,
                 )  # fmt: skip
             except _pkernels.TypingError:  # not C float arrays: the general path takes them
                 out = None
