@@ -67,14 +67,6 @@ class MonitorLayout:
         return {name: data[s] for name, s in self.slices.items()}
 
 
-def point_segment_distance(p, a, b) -> float:
-    d = b - a
-    L2 = float(d @ d)
-    s = 0.0 if L2 < 1e-12 else min(max(float((p - a) @ d) / L2, 0.0), 1.0)
-    e = p - (a + s * d)
-    return math.sqrt(float(e @ e))
-
-
 class GroundTruthMonitor(LeafSystem):
     """Per-sample ground-truth errors and the convergence test.
 
@@ -109,32 +101,23 @@ class GroundTruthMonitor(LeafSystem):
         projection: MarkerProjection | None = None,
     ):
         super().__init__()
-        self._cams = cameras
-        self._tool = tool
         self._body_index = int(tool_body_index)
         self._n = n_joints
         self.layout = MonitorLayout(tool.n_markers, n_joints)
         self._goal_p = marker_positions(X_WT_goal, tool)
-        self._goal_px = [cam.project(self._goal_p)[0] for cam in cameras]
+        self._goal_px2 = np.stack([cam.project(self._goal_p)[0] for cam in cameras])  # (2, 2, N)
         # Both cameras at once, camera 1 first; the projection shared with the sensor by the loop.
         self._projection = projection or MarkerProjection(cameras, tool.p_TM)
-        self._stacked = self._projection.stacked
-        self._goal_px2 = np.stack(self._goal_px)  # (2, 2, N)
-        self._c0 = face_normal_and_centre(X_WT_start, tool)[1]
-        self._c1 = face_normal_and_centre(X_WT_goal, tool)[1]
-        self._c01 = self._c1 - self._c0
-        self._c01_L2 = float(self._c01 @ self._c01)
-        self._X_TF = tool.X_TF
-        stacked = self._stacked
+        stacked = self._projection.stacked
         self._truth = TruthConstants(
             goal_p=self._goal_p, goal_px=self._goal_px2, X_TF=tool.X_TF, p_WC=stacked.p_WC,
-            bounds=stacked.bounds, c0=self._c0, c1=self._c1,
+            bounds=stacked.bounds, c0=face_normal_and_centre(X_WT_start, tool)[1],
+            c1=face_normal_and_centre(X_WT_goal, tool)[1],
         )  # fmt: skip
         self._sl_marker = self.layout.slices["marker_error_m"]
         self._sl_image = self.layout.slices["image_error_px"]
         if tuple(self.layout.slices) != _FIELDS:
             raise AssertionError("MonitorLayout and GroundTruthMonitor._calc_sample disagree")
-        self._n_markers = tool.n_markers
         self._last_errors = (None, None)  # _errors_of's last pose and its errors
         self._tol = (image_tol_px, marker_tol_m, hold_s)
         self._stop = stop_when_converged
@@ -157,17 +140,6 @@ class GroundTruthMonitor(LeafSystem):
         )
         self._conv = self.DeclareDiscreteState(np.array([-1.0, -1.0]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-
-    def _errors(self, X_WT):
-        p = marker_positions(X_WT, self._tool)
-        marker_err = np.linalg.norm(p - self._goal_p, axis=0)
-        px, img_err, out = [], [], []
-        for cam, goal_px in zip(self._cams, self._goal_px):
-            uv, depth = cam.project(p)
-            px.append(uv)
-            img_err.append(np.linalg.norm(uv - goal_px, axis=0))
-            out.append(np.count_nonzero(~cam.in_image(uv, depth)))
-        return p, marker_err, np.concatenate(img_err), px, out
 
     def _calc_sample(self, context, output):
         # One call (control.monitor_math.truth_sample) on the projection shared with the sensor.
@@ -201,13 +173,6 @@ class GroundTruthMonitor(LeafSystem):
             errors = (np.sqrt((d * d).sum(axis=0)), img_err)
             self._last_errors = (key, errors)  # one attribute, replaced at once
         return errors
-
-    def _centre_deviation(self, centre) -> float:
-        """point_segment_distance(centre, c0, c1), the segment's constants computed once."""
-        a, ab, L2 = self._c0, self._c01, self._c01_L2
-        s = 0.0 if L2 < 1e-12 else min(max(float((centre - a) @ ab) / L2, 0.0), 1.0)
-        e = centre - (a + s * ab)
-        return math.sqrt(float(e @ e))
 
     def _convergence_errors(self, context):
         """The sample's marker_error_m and image_error_px at ``context`` (they depend on the
