@@ -366,19 +366,11 @@ def generator_inputs(
     ``PROJSERVO_JIT=0`` (:func:`generator_inputs_reference`).
     """
     if _jit.ENABLED:
-        A = _c64(A)
         gate = gate2 is not None
-        try:  # the model's arrays and the input ports' vectors are float64; bool masks
-            code, H_bar, ops, use, face = _pkernels.generator_inputs(
-                A, _mask(valid), _mask(valid_target), _c64(q), *kinematics.kernel_arrays(), P1,
-                P2, M_home, _mask(on_face), gate, float(gate2) if gate else 0.0, int(centre),
-            )  # fmt: skip
-        except _pkernels.TypingError:  # not arrays of those types: the reference takes them
-            code = 3
-        if code != 3:
-            if code == INPUTS_NAN:
-                return code, A, None, None, use, face
-            return code, A, H_bar, ops, use, face
+        post = (P1, P2, M_home, _mask(on_face), gate, float(gate2) if gate else 0.0, int(centre))
+        out = _inputs_kernel(A, valid, valid_target, q, kinematics.kernel_arrays(), post)
+        if out is not None:
+            return out
     return generator_inputs_reference(
         kinematics, A, valid, valid_target, q, P1=P1, P2=P2, M_home=M_home, on_face=on_face,
         gate2=gate2, centre=centre,
@@ -388,6 +380,25 @@ def generator_inputs(
 def _mask(x) -> np.ndarray:
     """x as a C-contiguous bool array (no copy when it is one)."""
     return np.ascontiguousarray(x, dtype=bool)
+
+
+def _inputs_kernel(A, valid, valid_target, q, pre, post):
+    """generator_inputs by its kernel (``pre``: the kinematics' arrays, ``post``: the cameras,
+    M_home, on_face and the gate and centre as the kernel takes them), or None when the
+    reference must run. The arrays that vary are converted (no copy for the loop's): another
+    dtype or layout would be compiled anew by numba."""
+    A = _c64(A)
+    try:  # the model's arrays are float64
+        code, H_bar, ops, use, face = _pkernels.generator_inputs(
+            A, _mask(valid), _mask(valid_target), _c64(q), *pre, *post
+        )
+    except _pkernels.TypingError:  # not arrays of those types: the reference takes them
+        return None
+    if code == 3:  # shapes that do not fit: the reference raises or reports
+        return None
+    if code == INPUTS_NAN:
+        return code, A, None, None, use, face
+    return code, A, H_bar, ops, use, face
 
 
 class GeneratorInputs:
@@ -403,23 +414,15 @@ class GeneratorInputs:
         self._kw = dict(P1=P1, P2=P2, M_home=M_home, on_face=on_face, gate2=gate2, centre=centre)
         gate = gate2 is not None
         self._pre = kinematics.kernel_arrays()
-        self._post = (_c64(P1), _c64(P2), _c64(M_home), np.ascontiguousarray(on_face, bool),
-                      gate, float(gate2) if gate else 0.0, int(centre))  # fmt: skip
+        self._post = (_c64(P1), _c64(P2), _c64(M_home), _mask(on_face), gate,
+                      float(gate2) if gate else 0.0, int(centre))  # fmt: skip
 
     def __call__(self, A, valid, valid_target, q) -> tuple:
         """``(code, A, H̄, ops_q, use, face)`` as :func:`generator_inputs`."""
         if _jit.ENABLED:
-            A = _c64(A)
-            try:
-                code, H_bar, ops, use, face = _pkernels.generator_inputs(
-                    A, _mask(valid), _mask(valid_target), _c64(q), *self._pre, *self._post
-                )
-            except _pkernels.TypingError:  # not arrays of those types: the general path
-                code = 3
-            if code == INPUTS_NAN:
-                return code, A, None, None, use, face
-            if code != 3:
-                return code, A, H_bar, ops, use, face
+            out = _inputs_kernel(A, valid, valid_target, q, self._pre, self._post)
+            if out is not None:
+                return out
         return generator_inputs(self._kinematics, A, valid, valid_target, q, **self._kw)
 
 
@@ -480,14 +483,9 @@ def fused_partition(
         )  # fmt: skip
         O = _visibility.centres_array(optical_centres)
         if O.ndim == 2 and O.shape[0] > 0 and O.shape[1] == 4:
-            guard = guard_margin is not None
-            margin = float(guard_margin) if guard else 0.0
-            try:
-                out = _pkernels.partition_fused(*args, True, O, _QR_RANK_RTOL, guard, margin)
-            except _pkernels.TypingError:  # not float arrays: the reference takes them
-                out = None
-            if out is not None and out[9] == 0.0:
-                return _fused_from_kernel(out, args[2], O, optical_centres, guard_margin)
+            out = _fused_kernel(args, O, optical_centres, guard_margin)
+            if out is not None:
+                return out
     return fused_partition_reference(
         A,
         A_target,
@@ -505,6 +503,20 @@ def fused_partition(
         positive_angles=positive_angles,
         guard_margin=guard_margin,
     )
+
+
+def _fused_kernel(args, O, optical_centres, guard_margin):
+    """fused_partition by its kernel (``args``: partition.kernel_args' tuple, O the optical
+    centres as a (k, 4) array), or None when the reference must run."""
+    guard = guard_margin is not None
+    margin = float(guard_margin) if guard else 0.0
+    try:
+        out = _pkernels.partition_fused(*args, True, O, _QR_RANK_RTOL, guard, margin)
+    except _pkernels.TypingError:  # not float arrays: the reference takes them
+        return None
+    if out[9] != 0.0:  # bad input or an eigenproblem that did not converge
+        return None
+    return _fused_from_kernel(out, args[2], O, optical_centres, guard_margin)
 
 
 class FusedPartition:
@@ -530,32 +542,27 @@ class FusedPartition:
         self._centres = optical_centres
         O = _visibility.centres_array(optical_centres)
         fast = O.ndim == 2 and O.shape[0] > 0 and O.shape[1] == 4
-        fast = fast and (centre is None or centre >= 0)
         self._O = O
         self._args = None
-        if fast:
+        if fast and (centre is None or centre >= 0):
+            # kernel_args' constants (A, face, ops_q and the target are the call's)
             self._args = (
                 _c64(P1), _c64(P2), -1 if centre is None else int(centre), float(pixel_tol),
                 float(rtol), float(singular_rtol), _c64(a_inf),
             )  # fmt: skip
-            guard = guard_margin is not None
-            self._tail = (True, O, _QR_RANK_RTOL, guard, float(guard_margin) if guard else 0.0)
 
     def __call__(self, A, A_target, face, ops_q, target) -> tuple:
         """``(partition, q_hat_s, Ĥs, θs, thresholds, guard)`` as :func:`fused_partition`."""
         if _jit.ENABLED and self._args is not None:
             P1, P2, centre, pixel_tol, rtol, srtol, ai = self._args
-            try:
-                # (no copies for the loop's arrays; other dtypes or layouts would be compiled
-                # anew by numba)
-                out = _pkernels.partition_fused(
-                    _c64(A), _partition._face_index(face), _c64(ops_q), P1, P2, centre,
-                    pixel_tol, rtol, srtol, ai, target.F, target.vec, True, *self._tail,
-                )  # fmt: skip
-            except _pkernels.TypingError:  # not C float arrays: the general path takes them
-                out = None
-            if out is not None and out[9] == 0.0:
-                return _fused_from_kernel(out, ops_q, self._O, self._centres, self._guard_margin)
+            # (no copies for the loop's arrays; another dtype or layout would be compiled anew)
+            args = (
+                _c64(A), _partition._face_index(face), _c64(ops_q), P1, P2, centre, pixel_tol,
+                rtol, srtol, ai, target.F, target.vec, True,
+            )  # fmt: skip
+            out = _fused_kernel(args, self._O, self._centres, self._guard_margin)
+            if out is not None:
+                return out
         return fused_partition(A, A_target, face=face, ops_q=ops_q, target=target, **self._kw)
 
 
