@@ -261,7 +261,7 @@ def _command(system, context, raw, n: int):
         qdot = np.asarray(raw, float)
         if qdot.shape != (n,):
             problem = f"an array of shape {qdot.shape} (expected ({n},))"
-        elif np.all(np.isfinite(qdot)):
+        elif _finite(qdot):
             return qdot
     if problem is not None:
         import sys
