@@ -378,8 +378,8 @@ def generator_inputs(
 
 
 def _mask(x) -> np.ndarray:
-    """x as a C-contiguous bool array (no copy when it is one)."""
-    return np.ascontiguousarray(x, dtype=bool)
+    """x as a writable C-contiguous bool array (no copy when it is one: _jit.mask)."""
+    return _jit.mask(x)
 
 
 def _inputs_kernel(A, valid, valid_target, q, pre, post):

@@ -49,11 +49,11 @@ def truth_sample(X_WT, p, uv, depth, state, command, status, const: TruthConstan
     if _jit.ENABLED:
         try:
             y = _kernels.truth_sample(
-                X_WT, p, uv, depth, _c64(state), _c64(command), _c64(status), const.goal_p,
-                const.goal_px, const.X_TF, const.p_WC, const.bounds, const.c0, const.c01,
-                const.c01_L2,
+                _c64(X_WT), _c64(p), _c64(uv), _c64(depth), _c64(state), _c64(command),
+                _c64(status), const.goal_p, const.goal_px, const.X_TF, const.p_WC, const.bounds,
+                const.c0, const.c01, const.c01_L2,
             )  # fmt: skip
-        except TypingError:  # arrays not in C order: the reference takes them
+        except TypingError:  # not float arrays: the reference takes them
             y = None
         if y is not None and y.shape[0]:
             return y

@@ -56,9 +56,20 @@ def kernel(**options):
 
 
 def c64(x) -> np.ndarray:
-    """x as a C-contiguous float64 array (no copy when it is one already): kernels are compiled
-    for that layout only, so that one compiled version serves every caller."""
-    return np.ascontiguousarray(x, dtype=np.float64)
+    """x as a writable C-contiguous float64 array (no copy when it is one already).
+
+    numba compiles a kernel anew for every distinct argument type, and an array's type holds
+    its dtype, layout and whether it is read-only: the kernels are compiled (and warmed up) for
+    this one type, so that a caller's read-only or Fortran-ordered array is not a second
+    compile in the middle of a run."""
+    a = np.ascontiguousarray(x, dtype=np.float64)
+    return a if a.flags.writeable else a.copy()
+
+
+def mask(x) -> np.ndarray:
+    """x as a writable C-contiguous bool array (no copy when it is one already), as :func:`c64`."""
+    a = np.ascontiguousarray(x, dtype=bool)
+    return a if a.flags.writeable else a.copy()
 
 
 def _kernel_sources() -> list:

@@ -216,7 +216,7 @@ def stereo_image_rows(H_bar, ops_q, M_home, P1, P2, m1, m2, g1, g2, use1, use2):
     use2 = np.asarray(use2, bool)
     if _jit.ENABLED:
         args = [_c64(x) for x in (H_bar, ops_q, M_home, P1, P2, m1, m2, g1, g2)]
-        u1, u2 = np.ascontiguousarray(use1), np.ascontiguousarray(use2)
+        u1, u2 = _jit.mask(use1), _jit.mask(use2)
         N = args[2].shape[1] if args[2].ndim == 2 else -1
         if _rows_shapes_ok(args, u1, u2, N):
             return _kernels.stacked_image_rows(*args, u1, u2)
@@ -257,7 +257,7 @@ def prediction_gate(P1, P2, A, H_bar, M_home, use, gate2: float) -> np.ndarray:
     lying on its epipolar line passes the triangulation's reprojection test, not this one.
     """
     if _jit.ENABLED:
-        use_c = np.ascontiguousarray(use, dtype=bool)
+        use_c = _jit.mask(use)
         try:  # the model's own arrays: float64 (the kernel checks the shapes)
             out, ok = _kernels.prediction_gate(P1, P2, _c64(A), H_bar, M_home, use_c, float(gate2))
         except _kernels.TypingError:  # not arrays: the reference takes them

@@ -367,7 +367,7 @@ def reconstruct_points(
     kernel unless ``PROJSERVO_JIT=0``; :func:`reconstruct_points_reference` in numpy.
     """
     if _jit.ENABLED:
-        v = np.ascontiguousarray(valid, dtype=bool)
+        v = _jit.mask(valid)
         t, px = float(t_capture), float(max_reprojection_px)
         try:  # float64 arrays (the kernel checks the shapes)
             out = _kernels.triangulate(P1, P2, m1, m2, v, px, t, True)

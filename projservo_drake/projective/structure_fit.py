@@ -303,8 +303,8 @@ class MarkerStructure:
     def _fit_kernel(self, m1, m2, valid1, valid2, H0, sigma_px, outlier_px, max_iterations):
         """:meth:`fit` by the compiled kernel; None when the reference must run instead."""
         m1, m2 = _c64(m1), _c64(m2)
-        valid1 = np.ascontiguousarray(valid1, dtype=bool)
-        valid2 = np.ascontiguousarray(valid2, dtype=bool)
+        valid1 = _jit.mask(valid1)
+        valid2 = _jit.mask(valid2)
         N = self.N
         if {m1.shape, m2.shape} != {(2, N)} or {valid1.shape, valid2.shape} != {(N,)}:
             return None  # the reference raises its error
