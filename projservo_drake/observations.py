@@ -66,11 +66,16 @@ def unpack_observation(x, n_markers: int) -> StereoObservation:
     n = n_markers
     if x.shape != (observation_size(n),):
         raise ValueError(f"observation vector has shape {x.shape}, expected ({6 * n + 1},)")
-    m1 = x[0 : 2 * n].reshape(2, n)
-    m2 = x[2 * n : 4 * n].reshape(2, n)
-    valid1 = x[4 * n : 5 * n] > 0.5
-    valid2 = x[5 * n : 6 * n] > 0.5
-    return StereoObservation(m1, m2, valid1, valid2, float(x[6 * n]))
+    valid = x[4 * n : 6 * n] > 0.5
+    obs = object.__new__(StereoObservation)  # (the frozen dataclass's __init__, half the cost)
+    obs.__dict__.update(
+        m1=x[0 : 2 * n].reshape(2, n),
+        m2=x[2 * n : 4 * n].reshape(2, n),
+        valid1=valid[:n],
+        valid2=valid[n:],
+        t_capture=float(x[6 * n]),
+    )
+    return obs
 
 
 def points_size(n_markers: int) -> int:

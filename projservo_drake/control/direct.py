@@ -183,8 +183,12 @@ def _velocity(k, e, lam, reference, q0, q1, q2, branch, max_joint_speed):
 
 def _gains(gains, k: int):
     """The k gains as Python floats, or None if they are not k numbers."""
-    if type(gains) is tuple and len(gains) == k and all(type(x) is float for x in gains):
-        return gains  # the controller blocks' own gains (the usual case, nothing to convert)
+    if type(gains) is tuple and len(gains) == k:
+        for x in gains:
+            if type(x) is not float:
+                break
+        else:
+            return gains  # the controller blocks' own gains (the usual case, nothing to convert)
     try:
         g = gains.tolist() if isinstance(gains, np.ndarray) else [float(x) for x in gains]
     except (TypeError, ValueError):

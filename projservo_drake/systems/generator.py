@@ -83,7 +83,8 @@ class Guidance:
     finish: the finishing stage's control.finish.FinishState at this frame (None without
     a finishing stage), near: its nearness. fused_guard: the guard's decision computed with
     the partition (whether or not the law follows it: the finishing stage's certificate),
-    None when not computed.
+    None when not computed. t_capture: the capture time of the frame's images (s; -1 when
+    the guidance was not computed from the ports).
     """
 
     status: ControllerStatus
@@ -99,6 +100,7 @@ class Guidance:
     finish: FinishState = None
     near: float = float("inf")
     fused_guard: object = None
+    t_capture: float = -1.0
 
 
 class TrajectoryGenerator(LeafSystem):
@@ -275,7 +277,8 @@ class TrajectoryGenerator(LeafSystem):
         sched = self._finish_schedule
         if sched is None:
             return g
-        prev = FinishState(float(finish_state[0]), bool(finish_state[1] > 0.5))
+        w, engaged = finish_state.tolist()
+        prev = FinishState(w, engaged > 0.5)
         if g.status == ControllerStatus.NO_OBSERVATION:
             g.finish = prev
             return g
@@ -322,12 +325,13 @@ class TrajectoryGenerator(LeafSystem):
     def _calc_object(self, context, value):
         A, valid, At, valid_t, q, t_cap = self._inputs(context)
         if t_cap < 0:
-            g = Guidance(ControllerStatus.NO_OBSERVATION)
+            g = Guidance(ControllerStatus.NO_OBSERVATION, t_capture=t_cap)
             value.set_value(
                 self.add_finish(g, context.get_discrete_state(self._finish).get_value())
             )
             return
         g = self.compute(A, valid, At, valid_t, q)
+        g.t_capture = t_cap
         self.add_guard(g)
         self.add_finish(g, context.get_discrete_state(self._finish).get_value())
         latch = context.get_discrete_state(self._latch).get_value()
@@ -341,11 +345,10 @@ class TrajectoryGenerator(LeafSystem):
             g.reference = Reference((1.0 - mu4) * e0, -dmu4 * e0)
         value.set_value(g)
 
-    def _guidance_vector(self, context, g) -> np.ndarray:
-        """The logged ``guidance`` vector of g (GuidanceLayout's order), built as one list."""
+    def _guidance_vector(self, context, g) -> list:
+        """The logged ``guidance`` vector of g (GuidanceLayout's order) as one list of floats."""
         n = self._n
         p = g.partition
-        t_capture = self._pts.Eval(context)[5 * self._N]  # unpack_points' t_capture
         if p is not None and g.status == ControllerStatus.OK:
             th = g.thresholds
             y = [float(g.status), p.tau, p.theta_r, p.theta_p, g.theta_s]
@@ -353,7 +356,9 @@ class TrajectoryGenerator(LeafSystem):
             y += p.hinge.q_hat.tolist()
             y += p.planar.q_hat.tolist()
             y += g.q_s.tolist()
-            y += (_clip9(th.tau0), _clip9(th.theta0_minus), _clip9(th.theta0_plus))
+            # (np.clip(x, -1e9, 1e9) of each float; NaN stays NaN)
+            y += (min(max(th.tau0, -1e9), 1e9), min(max(th.theta0_minus, -1e9), 1e9),
+                  min(max(th.theta0_plus, -1e9), 1e9))  # fmt: skip
         else:
             y = [float(g.status)] + [0.0] * (4 + 4 * n + 3)
         if g.reference is not None:
@@ -361,17 +366,18 @@ class TrajectoryGenerator(LeafSystem):
             y += g.reference.de_ref.tolist()
         else:
             y += _ZEROS8
-        y += (t_capture, g.compute_us)
+        y += (g.t_capture, g.compute_us)
         if g.guard is not None:
             f = g.guard.fused
-            y += (float(g.guard.branch), _clip9(f.theta_s0), _clip9(f.theta_s0_translated))
+            y += (float(g.guard.branch), min(max(f.theta_s0, -1e9), 1e9),
+                  min(max(f.theta_s0_translated, -1e9), 1e9))  # fmt: skip
         else:
             y += (-1.0, -1.0, -1.0)
         if g.finish is not None:
             y += (g.finish.weight, float(g.finish.engaged), min(g.near, 1e9))
         else:
             y += (-1.0, 0.0, 1e9)
-        return np.array(y)
+        return y
 
     # -- the reference latch ------------------------------------------------------------
     def _update(self, context, discrete_state):
@@ -401,8 +407,3 @@ _ZEROS8 = (0.0,) * 8
 #: The guidance vector's fields in the order _guidance_vector builds them (GuidanceLayout's).
 _GUIDANCE_FIELDS = ("status", "errors", "q_t", "q_r", "q_p", "q_s", "thresholds", "e_ref",
                     "de_ref", "t_capture", "compute_us", "guard", "finish")  # fmt: skip
-
-
-def _clip9(x: float) -> float:
-    """np.clip(x, -1e9, 1e9) of one float (NaN stays NaN), without numpy's cost per call."""
-    return min(max(x, -1e9), 1e9)

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from operator import truediv
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -147,6 +148,11 @@ class ControllerBlock(LeafSystem):
         self._N = setup.n_markers
         self.gains = _gains_for(type(self), self.law_name, config)
         self._v_max = _speed_limit(setup, config)
+        # The update's speed limit in floats (limit_speed's result), unless a subclass has its
+        # own limit_speed or a limit is not a positive float.
+        fast = type(self).limit_speed is ControllerBlock.limit_speed
+        fast = fast and self._v_max.shape == (n,) and bool(np.all(self._v_max > 0.0))
+        self._v_max_list = self._v_max.tolist() if fast else None
         size = observation_size(self._N)
         self._obs = self.DeclareVectorInputPort("observations", size)
         self._goal = self.DeclareVectorInputPort("goal_observations", size)
@@ -221,9 +227,9 @@ class ControllerBlock(LeafSystem):
             return
         obs = unpack_observation(self._obs.Eval(context), self._N)
         goal, goal_finite = self._goal_observation(self._goal.Eval(context))
-        q = np.asarray(self._q.Eval(context), float)
+        q = self._q.Eval(context)  # (a float64 array: the port's vector)
         status = ControllerStatus.OK
-        qdot = np.zeros(n)
+        qdot = None
         if obs.t_capture < 0:
             status = ControllerStatus.NO_OBSERVATION
         elif not (goal_finite and _finite_observation(obs) and _finite(q)):
@@ -234,16 +240,25 @@ class ControllerBlock(LeafSystem):
                     self, context, self.compute_step(context, discrete_state, obs, goal, q), n
                 )
                 if qdot is None:
-                    qdot, status = np.zeros(n), ControllerStatus.NAN_INPUT
+                    status = ControllerStatus.NAN_INPUT
             except ControlFault as fault:
                 status = fault.status
             except Exception as e:  # noqa: BLE001  (a law's bug stops the arm, it never crashes)
                 status = ControllerStatus.INTERNAL_ERROR
                 report_law_exception(self, context.get_time(), e)
-        latched = status not in (ControllerStatus.OK, ControllerStatus.NO_OBSERVATION)
-        qdot = np.zeros(n) if status != ControllerStatus.OK else self.limit_speed(qdot)
-        step_us = (time.perf_counter() - t0) * 1e6
-        out.set_value(np.concatenate([qdot, [float(status), step_us, float(latched)]]))
+        if status == ControllerStatus.OK:
+            if self._v_max_list is not None:  # limit_speed of a finite command, in floats
+                ratio = max(map(truediv, map(abs, qdot.tolist()), self._v_max_list))
+                qdot = qdot / ratio if ratio > 1.0 else qdot
+            else:
+                qdot = self.limit_speed(qdot)
+            y = qdot.tolist()
+            y += (float(status), (time.perf_counter() - t0) * 1e6, 0.0)
+        else:
+            latched = status != ControllerStatus.NO_OBSERVATION
+            y = [0.0] * n
+            y += (float(status), (time.perf_counter() - t0) * 1e6, float(latched))
+        out.set_value(y)
 
 
 def _command(system, context, raw, n: int):
