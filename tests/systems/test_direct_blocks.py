@@ -134,6 +134,27 @@ def test_joint_speed_limit_scales_the_whole_velocity(bench):
     np.testing.assert_allclose(slow / np.linalg.norm(slow), free / np.linalg.norm(free), atol=1e-12)
 
 
+def test_a_blocks_own_limit_speed_replaces_the_uniform_limit(bench):
+    # The base class limits an ok command in floats, unless a subclass defines limit_speed.
+    s, model, obs_at, setup, gen = bench
+    q0 = np.radians(s.task.start_q_deg)
+    goal = obs_at(q0 + np.radians([5, -5, 10, 40, -30, 60]))
+    obs = obs_at(q0)
+    g = _guidance(gen, model, obs, goal, q0)
+
+    class HalfSpeed(DirectTwo):
+        def limit_speed(self, qdot):
+            return 0.5 * qdot
+
+    block = _block(DirectTwo, setup, s)
+    _, cmd, _ = _step(block, obs, goal, q0, g)
+    _, half, status = _step(_block(HalfSpeed, setup, s), obs, goal, q0, g)
+    assert status == ControllerStatus.OK
+    # (the uniform limit is inactive on this small motion: the command is the law's own)
+    np.testing.assert_array_equal(cmd, block.limit_speed(block.law(g)))
+    np.testing.assert_allclose(half, 0.5 * block.law(g), rtol=1e-15)
+
+
 def test_direct_two_equals_direct_three_for_small_rotations(bench):
     s, model, obs_at, setup, gen = bench
     q0 = np.radians(s.task.start_q_deg)

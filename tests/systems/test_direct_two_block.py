@@ -14,8 +14,9 @@ from scipy.linalg import expm
 from scipy.optimize import brentq
 
 from projservo_drake.control.direct import FusedBranch, FusedGuard
-from projservo_drake.observations import unpack_observation
+from projservo_drake.observations import pack_observation, unpack_observation
 from projservo_drake.scenario import ControllerConfig
+from projservo_drake.status import ControllerStatus
 from projservo_drake.systems.controllers.direct import DirectThree, DirectTwo
 from projservo_drake.systems.generator import TrajectoryGenerator
 from projservo_drake.systems.reconstruction import reconstruct
@@ -222,3 +223,19 @@ def test_the_scenarios_margin_reaches_the_guard(bench):  # noqa: F811
         want = truth.thresholds(q0, g.q_s, q_goal, margin)
         assert all(map(_same_angle, found[margin], want)), (margin, found[margin], want)
     assert found[0.2] != found[0.6]  # the margin moves the thresholds
+
+
+def test_the_guidance_carries_and_logs_the_capture_time_of_its_images(bench):  # noqa: F811
+    s, model, obs_at, setup, _ = bench
+    gen = _generator(s, model, setup)
+    q0 = np.radians(s.task.start_q_deg)
+    obs = unpack_observation(obs_at(q0), 8)
+    x = pack_observation(obs.m1, obs.m2, obs.valid1, obs.valid2, 0.36)
+    g, y = _generator_step(gen, model, x, obs_at(q0 + np.radians([5, 0, 0, 30, 0, 0])), q0)
+    assert g.t_capture == 0.36
+    assert y[gen.layout.slices["t_capture"]][0] == 0.36
+    # No capture yet: the guidance says so, and its capture time is the port's.
+    none = pack_observation(obs.m1, obs.m2, obs.valid1, obs.valid2, -1.0)
+    g, y = _generator_step(gen, model, none, obs_at(q0), q0)
+    assert g.status == ControllerStatus.NO_OBSERVATION and g.t_capture == -1.0
+    assert y[gen.layout.slices["t_capture"]][0] == -1.0
