@@ -21,6 +21,104 @@ from projservo_drake.rig import MarkerProjection, PinholeCamera
 from projservo_drake.world import ToolGeometry, face_normal_and_centre, marker_positions
 
 
+_M32 = 0xFFFFFFFF
+
+
+def _seed_words(entropy, size: int) -> np.ndarray:
+    """(size, 4) uint64: ``np.random.SeedSequence(e).generate_state(4, np.uint64)`` of the
+    entropy ``e = [entropy[0][i], entropy[1][i], ...]`` of each row i, all rows hashed at once.
+
+    entropy: at most 4 columns (numpy's pool size), each a uint32 array of ``size`` or a
+    scalar in [0, 2**32): every entry one 32-bit word, as numpy's SeedSequence reads such an
+    int. numpy's hash (its ``mix_entropy`` and ``generate_state``) on uint32 arrays (which wrap
+    modulo 2**32 as its uint32 arithmetic does).
+    """
+    hash_const = 0x43B0D7E5
+
+    def hashmix(value):
+        nonlocal hash_const
+        value = value ^ np.uint32(hash_const)
+        hash_const = (hash_const * 0x931E8875) & _M32
+        value = value * np.uint32(hash_const)
+        return value ^ (value >> np.uint32(16))
+
+    def mix(x, y):
+        r = np.uint32(0xCA01F9DD) * x - np.uint32(0x4973F715) * y
+        return r ^ (r >> np.uint32(16))
+
+    cols = [np.broadcast_to(np.asarray(c, np.uint32), (size,)) for c in entropy]
+    zero = np.zeros(size, np.uint32)
+    pool = [hashmix(cols[i] if i < len(cols) else zero) for i in range(4)]
+    for i_src in range(4):
+        for i_dst in range(4):
+            if i_src != i_dst:
+                pool[i_dst] = mix(pool[i_dst], hashmix(pool[i_src]))
+    hash_const = 0x8B51F9DD
+    out = np.empty((size, 8), np.uint32)
+    for i in range(8):
+        value = pool[i % 4] ^ np.uint32(hash_const)
+        hash_const = (hash_const * 0x58F38DED) & _M32
+        value = value * np.uint32(hash_const)
+        out[:, i] = value ^ (value >> np.uint32(16))
+    return out.astype("<u4").view("<u8").astype(np.uint64)
+
+
+class _Words(np.random.bit_generator.ISeedSequence):
+    """A seed sequence whose state is given: the PCG64 of ``generate_state(4, uint64)``."""
+
+    __slots__ = ("_words",)
+
+    def __init__(self, words):
+        self._words = words
+
+    def generate_state(self, n_words, dtype=np.uint32):
+        return self._words
+
+
+class FrameGenerators:
+    """``frame -> np.random.default_rng([*head, frame, *tail])``, the same stream, cheaply.
+
+    numpy hashes a seed list in its SeedSequence one word at a time (about 8 µs a call on an
+    idle machine, 30 µs inside the closed loop); here the seed words of a block of ``block``
+    consecutive frames are hashed at once (:func:`_seed_words`) and a frame's generator is
+    numpy's PCG64 and Generator built on its words (under a microsecond). head, tail: ints in
+    [0, 2**32), at most 3 in all; a frame outside [0, 2**32), other entropy, or a numpy whose
+    hash differs (checked once here) gets ``np.random.default_rng`` itself.
+    """
+
+    def __init__(self, head=(), tail=(), block: int = 256):
+        self._head = tuple(int(v) for v in head)
+        self._tail = tuple(int(v) for v in tail)
+        self._block = int(block)
+        self._start = -self._block - 1  # the hashed block's first frame (none yet)
+        self._words = None
+        ok = len(self._head) + len(self._tail) <= 3 and all(
+            0 <= v <= _M32 for v in self._head + self._tail
+        )
+        if ok:  # numpy's own hash of two frames, against ours
+            probe = np.array([0, _M32], np.uint32)
+            ours = _seed_words([*self._head, probe, *self._tail], 2)
+            ok = all(
+                np.array_equal(ours[i], self._seed_sequence(int(f)).generate_state(4, np.uint64))
+                for i, f in enumerate(probe)
+            )
+        self._fast = ok
+
+    def _seed_sequence(self, frame: int):
+        return np.random.SeedSequence([*self._head, frame, *self._tail])
+
+    def __call__(self, frame: int) -> np.random.Generator:
+        if not (self._fast and 0 <= frame <= _M32):
+            return np.random.default_rng(self._seed_sequence(frame))
+        k = frame - self._start
+        if not 0 <= k < self._block:
+            self._start = frame
+            frames = np.arange(frame, min(frame + self._block, _M32 + 1), dtype=np.uint64)
+            self._words = _seed_words([*self._head, frames, *self._tail], frames.size)
+            k = 0
+        return np.random.Generator(np.random.PCG64(_Words(self._words[k])))
+
+
 def capture(cameras, X_WT, tool: ToolGeometry, noise_px=0.0, rng=None):
     """One noisy stereo capture of the markers for tool pose X_WT (4, 4).
 
@@ -168,6 +266,7 @@ class IdealStereoSensor(StereoSensor):
         self._body_index = int(tool_body_index)
         self._noise = float(noise_px)
         self._seed = int(seed)
+        self._rng = FrameGenerators(head=(self._seed,))
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
         )
@@ -181,7 +280,7 @@ class IdealStereoSensor(StereoSensor):
         uv, depth = self._projection(X_WT)[1:]  # (2, 2, N), (2, N), read-only
         X_WF = X_WT @ self._X_TF  # world.face_normal_and_centre
         if self._noise > 0:
-            rng = np.random.default_rng([self._seed, self.frame_index(context.get_time())])
+            rng = self._rng(self.frame_index(context.get_time()))  # default_rng([seed, k])
             uv = uv + rng.normal(0.0, self._noise, size=uv.shape)
         valid = stacked.in_image(uv, depth)  # (2, N)
         away = (stacked.p_WC - X_WF[:3, 3]) @ X_WF[:3, 2] <= 0

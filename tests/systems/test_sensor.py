@@ -3,13 +3,15 @@
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from projservo_drake.observations import unpack_observation
 from projservo_drake.scenario import Scenario
-from projservo_drake.systems.sensors import IdealStereoSensor, capture
+from projservo_drake.systems.sensors import FrameGenerators, IdealStereoSensor, capture
 from projservo_drake.world import ToolGeometry, build_world, cameras_of
 
 
@@ -198,3 +200,31 @@ def test_marker_projection_is_each_camera_s_and_keeps_the_last_pose(rig):
     a = proj(X1)
     assert proj(X1.copy()) is a  # the kept result for an equal pose
     assert proj(X2)[1] is not a[1] and not np.allclose(proj(X2)[1], a[1])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    frames=st.lists(st.integers(0, 2**33), min_size=1, max_size=6),
+    tail=st.lists(st.integers(0, 2**32 - 1), max_size=2),
+)
+def test_frame_generators_are_numpys_default_rng(seed, frames, tail):
+    """FrameGenerators' frame k draws what np.random.default_rng([seed, k, *tail]) draws (same
+    state, same normals) for any seed and frame, consecutive or not, past 2**32 too."""
+    gens = FrameGenerators(head=(seed,), tail=tuple(tail), block=8)
+    for f in [*frames, frames[0] + 1, frames[0] + 9, 0]:
+        ours, numpys = gens(f), np.random.default_rng([seed, f, *tail])
+        assert ours.bit_generator.state == numpys.bit_generator.state
+        np.testing.assert_array_equal(ours.normal(0.0, 0.5, 7), numpys.normal(0.0, 0.5, 7))
+
+
+def test_frame_generators_fall_back_outside_numpys_one_word_ints():
+    """Entropy that is not one 32-bit word an entry (a seed of 2**32 or more, more than 4 entries
+    in all) still gets numpy's stream (default_rng itself); a negative frame numpy's error."""
+    for head, tail in [((2**32,), ()), ((1, 2, 3), (4,))]:
+        gens = FrameGenerators(head=head, tail=tail)
+        for f in (0, 5):
+            expected = np.random.default_rng([*head, f, *tail]).random(3)
+            np.testing.assert_array_equal(gens(f).random(3), expected)
+    with pytest.raises(ValueError):
+        FrameGenerators(head=(0,))(-1)
