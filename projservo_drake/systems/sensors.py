@@ -20,7 +20,6 @@ from projservo_drake.observations import observation_size, pack_observation
 from projservo_drake.rig import MarkerProjection, PinholeCamera
 from projservo_drake.world import ToolGeometry, face_normal_and_centre, marker_positions
 
-
 _M32 = 0xFFFFFFFF
 
 
