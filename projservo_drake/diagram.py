@@ -147,7 +147,14 @@ def rendered_goal_images(scenario: Scenario, q_goal) -> np.ndarray:
 
 
 def add_stereo_sensor(
-    builder, world: World, scenario: Scenario, body_poses, *, save_images=None, projection=None
+    builder,
+    world: World,
+    scenario: Scenario,
+    body_poses,
+    *,
+    save_images=None,
+    projection=None,
+    tool_pose=None,
 ):
     """The scenario's stereo sensor (ideal or rendered) and, when ``faults`` asks for
     dropped frames or outliers, the fault block after it.
@@ -155,7 +162,9 @@ def add_stereo_sensor(
     Returns the system whose ``observations`` output the consumers read: the sensor
     (named ``stereo_sensor``), or the :class:`~projservo_drake.systems.faults.FrameFaults`
     fed by it (``sensor_faults``). body_poses: the output port of the arm's body poses
-    (the ideal sensor reads them; the rendered cameras read the scene graph instead).
+    (the ideal sensor reads them; the rendered cameras read the scene graph instead);
+    tool_pose: the arm's ``tool_pose`` output (:class:`~projservo_drake.systems.arm.ArmPorts`)
+    or None: when given, the ideal sensor's ``tool_pose`` input is connected to it instead.
     projection: the ideal sensor's :class:`~projservo_drake.rig.MarkerProjection` of
     ``world.cameras`` (shared with the monitor), else its own.
     """
@@ -182,7 +191,10 @@ def add_stereo_sensor(
             )
         )
         sensor.set_name("stereo_sensor")
-        builder.Connect(body_poses, sensor.get_input_port(0))
+        if tool_pose is not None:
+            builder.Connect(tool_pose, sensor.GetInputPort("tool_pose"))
+        else:
+            builder.Connect(body_poses, sensor.GetInputPort("body_poses"))
     f = scenario.faults
     if f.drop_prob == 0 and f.outlier_prob == 0:
         return sensor
@@ -360,7 +372,8 @@ def add_monitor(
     """The ground-truth monitor (metrics only; it never feeds the loop).
 
     projection: a :class:`~projservo_drake.rig.MarkerProjection` of ``world.cameras`` to
-    share with the ideal sensor (one projection of the markers a frame), else its own.
+    share with the ideal sensor (one projection of the markers a frame), else its own. The
+    monitor reads ``arm.tool_pose`` when the arm gives it, else ``arm.body_poses``.
     """
     cv = scenario.convergence
     monitor = builder.AddSystem(
@@ -379,7 +392,10 @@ def add_monitor(
         )
     )
     monitor.set_name("ground_truth_monitor")
-    builder.Connect(arm.body_poses, monitor.GetInputPort("body_poses"))
+    if arm.tool_pose is not None:
+        builder.Connect(arm.tool_pose, monitor.GetInputPort("tool_pose"))
+    else:
+        builder.Connect(arm.body_poses, monitor.GetInputPort("body_poses"))
     builder.Connect(arm.state, monitor.GetInputPort("state"))
     return monitor
 
@@ -453,7 +469,13 @@ def build_closed_loop(
     # The markers' true projection, computed once for the sensor and the monitor at a pose.
     projection = MarkerProjection(world.cameras, world.tool.p_TM)
     sensor = add_stereo_sensor(
-        builder, world, scenario, arm.body_poses, save_images=save_images, projection=projection
+        builder,
+        world,
+        scenario,
+        arm.body_poses,
+        save_images=save_images,
+        projection=projection,
+        tool_pose=arm.tool_pose,
     )
     observations = sensor.GetOutputPort("observations")
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
+from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.primitives import (
@@ -39,13 +40,35 @@ class ArmPorts:
     command: input, joint velocity command (n, rad/s, held by the controller);
     state: output ``[q, v]`` (2 n) of the arm; body_poses: output, the plant's body
     poses (abstract, for the sensors and the monitor); integrator: the
-    DiscreteTimeIntegrator of the command (its value is ``q_d - q_start``).
+    DiscreteTimeIntegrator of the command (its value is ``q_d - q_start``); tool_pose:
+    output, the tool body's pose alone (16, :func:`tool_pose_input`'s layout) when the
+    interface gives it (the kinematic one), else None: the loop then connects it, not
+    ``body_poses``, to the ideal sensor and the monitor (one vector, not every body's pose).
     """
 
     command: object
     state: object
     body_poses: object
     integrator: object = None
+    tool_pose: object = None
+
+
+#: Size of a ``tool_pose`` port: X_WT (4, 4) column by column (:func:`tool_pose_input`).
+TOOL_POSE_SIZE = 16
+
+
+def tool_pose_input(context, tool_pose, body_poses, body_index: int) -> np.ndarray:
+    """X_WT (4, 4) of a block's pose inputs at ``context``: its ``tool_pose`` input (16, the
+    matrix column by column, as Eigen stores it) when that has a value, else body
+    ``body_index`` of its ``body_poses`` input (the plant's list of RigidTransform).
+
+    Either way the same values in the same layout as ``RigidTransform.GetAsMatrix4()`` (a
+    column-major array): the one vector costs a microsecond where the list of every body's
+    pose costs ten.
+    """
+    if tool_pose.HasValue(context):
+        return tool_pose.Eval(context).reshape(4, 4, order="F")
+    return body_poses.Eval(context)[body_index].GetAsMatrix4()
 
 
 def add_joint_tracking(builder, world, arm_config, desired_state_port):
@@ -122,7 +145,9 @@ class KinematicJoints(LeafSystem):
     """Joints that follow a zero-order-held velocity command exactly (a kinematic arm).
 
     Input ``command`` (n, rad/s). Outputs ``state`` (``[q, v]``, 2 n), ``positions``
-    (n) and ``body_poses`` (abstract list of RigidTransform, as the plant's port).
+    (n), ``body_poses`` (abstract list of RigidTransform, as the plant's port) and, given
+    ``tool_body_index``, ``tool_pose`` (that body's pose alone, :data:`TOOL_POSE_SIZE`,
+    :func:`tool_pose_input`'s layout).
 
     Discrete state ``[q_k (n), w_k (n), t_k]``: the joints at the last update and the
     velocity then. The update runs at the command's update times (``period``,
@@ -137,17 +162,24 @@ class KinematicJoints(LeafSystem):
     every controller block holds its command between them.
     """
 
-    def __init__(self, *, plant, q_start, q_lower, q_upper, period, offset, lag_s=0.0):
+    def __init__(
+        self, *, plant, q_start, q_lower, q_upper, period, offset, lag_s=0.0, tool_body_index=None
+    ):
         super().__init__()
         n = len(q_start)
         self._n = n
         self._lo = np.asarray(q_lower, float)
         self._hi = np.asarray(q_upper, float)
+        # q strictly inside its limits: (sign q - bound).min() > 0 with rows [q - lo, hi - q]
+        # (one test for both: a difference of two doubles is > 0 exactly when x > y).
+        self._sign = np.array([[1.0], [-1.0]])
+        self._bound = np.stack([self._lo, -self._hi])
         self._tau = float(lag_s)
         self._plant = plant
         # A scratch context of the (not simulated) plant, for the body poses only: written
         # from this system's own output in every calc, never read across calcs.
         self._plant_ctx = plant.CreateDefaultContext()
+        self._body_poses = plant.get_body_poses_output_port()
         self._u = self.DeclareVectorInputPort("command", n)
         x0 = np.concatenate([np.asarray(q_start, float), np.zeros(n), [0.0]])
         self._x = self.DeclareDiscreteState(x0)
@@ -172,6 +204,14 @@ class KinematicJoints(LeafSystem):
             self._calc_poses,
             prerequisites_of_calc=prereq,
         )
+        if tool_body_index is not None:
+            self._tool_body = plant.get_body(BodyIndex(int(tool_body_index)))
+            self.DeclareVectorOutputPort(
+                "tool_pose",
+                BasicVector(TOOL_POSE_SIZE),
+                self._calc_tool_pose,
+                prerequisites_of_calc=prereq,
+            )
 
     def advance(self, q, w, u, dt):
         """(q, w) after ``dt`` s of command ``u`` from joints ``q`` moving at ``w``."""
@@ -182,28 +222,32 @@ class KinematicJoints(LeafSystem):
         else:
             w_new = u
             q_new = q + u * dt
-        if (q_new > self._lo).all() and (q_new < self._hi).all():
-            return q_new, w_new  # the usual case: no joint at a limit
+        if (self._sign * q_new - self._bound).min() > 0:
+            return q_new, w_new  # the usual case: no joint at a limit (none NaN either)
         at_limit = (q_new <= self._lo) | (q_new >= self._hi)
         q_new = np.clip(q_new, self._lo, self._hi)
         return q_new, np.where(at_limit, 0.0, w_new)
 
-    def _now(self, context):
+    def _calc_state(self, context, output):
         x = context.get_discrete_state(self._x).get_value()
         n = self._n
-        return self.advance(
+        q, w = self.advance(
             x[:n], x[n : 2 * n], self._u.Eval(context), context.get_time() - x[2 * n]
         )
-
-    def _calc_state(self, context, output):
-        q, w = self._now(context)
         output.SetFromVector(np.concatenate([q, w]))
 
     def _calc_poses(self, context, value):
         q = self._state_port.Eval(context)[: self._n]
         self._plant.SetPositions(self._plant_ctx, q)
         # Copied as an AbstractValue (C++), not through a Python list of RigidTransforms.
-        value.SetFrom(self._plant.get_body_poses_output_port().EvalAbstract(self._plant_ctx))
+        value.SetFrom(self._body_poses.EvalAbstract(self._plant_ctx))
+
+    def _calc_tool_pose(self, context, output):
+        # The body's entry of the body poses (MultibodyPlant's body_poses port copies
+        # EvalBodyPoseInWorld of each body), without the others.
+        self._plant.SetPositions(self._plant_ctx, self._state_port.Eval(context)[: self._n])
+        X_WT = self._plant.EvalBodyPoseInWorld(self._plant_ctx, self._tool_body).GetAsMatrix4()
+        output.SetFromVector(X_WT.ravel(order="F"))
 
     def _update(self, context, discrete_state):
         # [q, w] now is the state output's value (cached when the controller, updated at the
@@ -232,6 +276,7 @@ def add_kinematic_interface(
             period=period,
             offset=offset,
             lag_s=joint_lag_s,
+            tool_body_index=world.tool_body.index(),
         )
     )
     joints.set_name("kinematic_joints")
@@ -240,6 +285,7 @@ def add_kinematic_interface(
         command=joints.GetInputPort("command"),
         state=joints.GetOutputPort("state"),
         body_poses=joints.GetOutputPort("body_poses"),
+        tool_pose=joints.GetOutputPort("tool_pose"),
     )
 
 

@@ -13,6 +13,7 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from projservo_drake.control.monitor_math import TruthConstants, truth_sample
 from projservo_drake.rig import MarkerProjection
+from projservo_drake.systems.arm import TOOL_POSE_SIZE, tool_pose_input
 from projservo_drake.world import ToolGeometry, face_normal_and_centre, marker_positions
 
 #: The sample's fields in the vector's order (MonitorLayout's; _calc_sample concatenates them).
@@ -32,6 +33,9 @@ _FIELDS = (
     "controller_status",
     "controller_step_us",
 )
+
+
+_SUCCEEDED = EventStatus.Succeeded()
 
 
 class MonitorLayout:
@@ -72,7 +76,9 @@ class GroundTruthMonitor(LeafSystem):
 
     Inputs: ``body_poses`` (plant), ``state`` (plant [q, v]),
     ``command`` (joint velocity command, n), ``controller_status``
-    ([code, step_us]).
+    ([code, step_us]); ``tool_pose`` (the tool body's pose alone,
+    :func:`~projservo_drake.systems.arm.tool_pose_input`) is read instead of ``body_poses``
+    when connected (the loop does for the kinematic arm).
     Output ``sample``: a vector laid out by :class:`MonitorLayout`.
 
     Discrete state ``[hold_start, converged_at]`` (s, -1 when unset), updated
@@ -127,6 +133,7 @@ class GroundTruthMonitor(LeafSystem):
         self._state_in = self.DeclareVectorInputPort("state", 2 * n_joints)
         self._cmd_in = self.DeclareVectorInputPort("command", n_joints)
         self._status_in = self.DeclareVectorInputPort("controller_status", 2)
+        self._tool_pose = self.DeclareVectorInputPort("tool_pose", TOOL_POSE_SIZE)
         # The sample depends on the inputs only, so the convergence update and the logger
         # at the same frame share one evaluation.
         self._sample = self.DeclareVectorOutputPort(
@@ -135,15 +142,22 @@ class GroundTruthMonitor(LeafSystem):
             self._calc_sample,
             prerequisites_of_calc={
                 self.input_port_ticket(p.get_index())
-                for p in (self._poses, self._state_in, self._cmd_in, self._status_in)
+                for p in (
+                    self._poses,
+                    self._state_in,
+                    self._cmd_in,
+                    self._status_in,
+                    self._tool_pose,
+                )
             },
         )
+        self._sample_cache = self._sample.cache_entry()
         self._conv = self.DeclareDiscreteState(np.array([-1.0, -1.0]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
 
     def _calc_sample(self, context, output):
         # One call (control.monitor_math.truth_sample) on the projection shared with the sensor.
-        X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
+        X_WT = tool_pose_input(context, self._tool_pose, self._poses, self._body_index)
         p, uv, depth = self._projection(X_WT)  # (3, N), (2 cams, 2, N), (2, N)
         y = truth_sample(
             X_WT,
@@ -177,9 +191,13 @@ class GroundTruthMonitor(LeafSystem):
     def _convergence_errors(self, context):
         """The sample's marker_error_m and image_error_px at ``context`` (they depend on the
         tool pose only): those of the logger's sample at this frame when the pose is the same
-        (the kinematic loop), else computed (the dynamic loop, where the update sees the
-        plant after its step at this time and the logger before it)."""
-        X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
+        (the kinematic loop: the sample's cache entry is up to date, read without a pose), else
+        computed (the dynamic loop, where the update sees the plant after its step at this time
+        and the logger before it)."""
+        if not self._sample_cache.is_out_of_date(context):
+            y = self._sample.Eval(context)
+            return y[self._sl_marker], y[self._sl_image]
+        X_WT = tool_pose_input(context, self._tool_pose, self._poses, self._body_index)
         p, uv, _ = self._projection(X_WT)
         return self._errors_of(X_WT, p, uv)
 
@@ -190,7 +208,8 @@ class GroundTruthMonitor(LeafSystem):
     def _update(self, context, discrete_state):
         image_tol, marker_tol, hold = self._tol
         marker_err, img_err = self._convergence_errors(context)
-        hold_start, converged_at = context.get_discrete_state(self._conv).get_value()
+        hold_start0, converged_at0 = context.get_discrete_state(self._conv).get_value().tolist()
+        hold_start, converged_at = hold_start0, converged_at0
         t = context.get_time()
         ok = bool(marker_err.max() <= marker_tol and img_err.max() <= image_tol)
         if converged_at < 0:
@@ -200,7 +219,9 @@ class GroundTruthMonitor(LeafSystem):
                 hold_start = t
             if ok and t - hold_start >= hold - 1e-9:
                 converged_at = hold_start
-        discrete_state.get_mutable_vector(self._conv).set_value([hold_start, converged_at])
+        if hold_start != hold_start0 or converged_at != converged_at0:
+            # (discrete_state holds the state as it was: written only when it changes)
+            discrete_state.get_mutable_vector(self._conv).set_value([hold_start, converged_at])
         if self._stop and converged_at >= 0:
             return EventStatus.ReachedTermination(self, "converged")
-        return EventStatus.Succeeded()
+        return _SUCCEEDED

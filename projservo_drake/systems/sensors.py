@@ -18,6 +18,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from projservo_drake.observations import observation_size, pack_observation
 from projservo_drake.rig import MarkerProjection, PinholeCamera
+from projservo_drake.systems.arm import TOOL_POSE_SIZE, tool_pose_input
 from projservo_drake.world import ToolGeometry, face_normal_and_centre, marker_positions
 
 _M32 = 0xFFFFFFFF
@@ -233,7 +234,9 @@ class StereoSensor(LeafSystem):
 class IdealStereoSensor(StereoSensor):
     """Two sampled pinhole cameras observing the tool markers (:func:`capture`).
 
-    Input ``body_poses``: the plant's body poses (ground truth).
+    Input ``body_poses``: the plant's body poses (ground truth); or input ``tool_pose`` (the
+    tool body's pose alone, :func:`~projservo_drake.systems.arm.tool_pose_input`; read
+    instead when connected, as the loop does for the kinematic arm).
     Output ``observations``: see :class:`StereoSensor`.
 
     Pixel noise is drawn from a generator seeded by ``(seed, frame index)``, so
@@ -269,12 +272,13 @@ class IdealStereoSensor(StereoSensor):
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
         )
+        self._tool_pose = self.DeclareVectorInputPort("tool_pose", TOOL_POSE_SIZE)
 
     def measure(self, context) -> np.ndarray:
         # capture() with both cameras projected together (rig.StackedCameras) and the
         # observation packed in place (observations.pack_observation's layout): the same pixels
         # to rounding, the same noise draws (camera 1's then camera 2's) and validity.
-        X_WT = self._poses.Eval(context)[self._body_index].GetAsMatrix4()
+        X_WT = tool_pose_input(context, self._tool_pose, self._poses, self._body_index)
         stacked = self._stacked
         uv, depth = self._projection(X_WT)[1:]  # (2, 2, N), (2, N), read-only
         X_WF = X_WT @ self._X_TF  # world.face_normal_and_centre
