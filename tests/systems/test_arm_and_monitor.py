@@ -241,3 +241,47 @@ def test_joint_speed_limit_scales_uniformly():
     raw = block.compute(unpack_observation(_obs(30.0), 8), unpack_observation(_obs(), 8), q)
     assert np.max(np.abs(cmd)) == pytest.approx(1.0)  # v_limit = 1 rad/s
     np.testing.assert_allclose(cmd / np.linalg.norm(cmd), raw / np.linalg.norm(raw), atol=1e-12)
+
+
+def test_monitor_reads_the_tool_pose_input_as_the_body_poses():
+    """The monitor fed the tool_pose vector (the kinematic loop's wiring) gives the sample it
+    gives fed the same pose as a body_poses list, bit for bit, and the same convergence."""
+    scenario = Scenario()
+    cams = cameras_of(scenario)[:2]
+    rng = np.random.default_rng(3)
+    tool = ToolGeometry(rng.uniform(-0.05, 0.05, (3, 7)), np.arange(7) < 4, np.eye(4))
+    X_goal = np.eye(4)
+    X_goal[:3, 3] = scenario.rig.look_at
+    mons = [
+        GroundTruthMonitor(
+            cameras=cams,
+            tool=tool,
+            tool_body_index=0,
+            X_WT_start=X_goal,
+            X_WT_goal=X_goal,
+            period=0.04,
+            image_tol_px=1.0,
+            marker_tol_m=0.002,
+            hold_s=0.0,
+            stop_when_converged=False,
+        )  # fmt: skip
+        for _ in range(2)
+    ]
+    ctxs = [m.CreateDefaultContext() for m in mons]
+    for d in (0.01, 0.002, 0.0):  # off, off, on the goal
+        X = X_goal.copy()
+        X[:3, 3] += d
+        X4 = RigidTransform(X).GetAsMatrix4()
+        state, cmd = rng.normal(size=12), rng.normal(size=6)
+        for m, c in zip(mons, ctxs):
+            for name, value in (("state", state), ("command", cmd), ("controller_status", [0, 5])):
+                m.GetInputPort(name).FixValue(c, value)
+        poses = AbstractValue.Make([RigidTransform(X)])
+        mons[0].GetInputPort("body_poses").FixValue(ctxs[0], poses)
+        mons[1].GetInputPort("tool_pose").FixValue(ctxs[1], X4.ravel(order="F"))
+        y0, y1 = (m.get_output_port(0).Eval(c) for m, c in zip(mons, ctxs))
+        np.testing.assert_array_equal(y0, y1)
+        for m, c in zip(mons, ctxs):
+            m._update(c, c.get_mutable_discrete_state())
+        assert mons[0].converged_at(ctxs[0]) == mons[1].converged_at(ctxs[1])
+        assert (mons[1].converged_at(ctxs[1]) >= 0) == (d == 0.0)

@@ -82,6 +82,34 @@ def test_joints_integrate_the_held_command_exactly():
     np.testing.assert_allclose(x[6:], u.T, atol=1e-12)
 
 
+def test_tool_pose_is_the_plants_pose_of_the_tool_body():
+    """KinematicJoints' tool_pose output: the tool body's pose from the plant's own kinematics
+    at the joints it outputs (EvalBodyPoseInWorld on a context of our own, and the tool's entry
+    of its body_poses output), column by column (what tool_pose_input reads back)."""
+    s = load_scenario(ROLL180)
+    builder = DiagramBuilder()
+    world = build_world(builder, s, with_rig=False, kinematic=True)
+    q0 = np.radians(s.task.start_q_deg)
+    arm = add_kinematic_interface(builder, world, q_start=q0, period=PERIOD, offset=OFFSET)
+    table = np.random.default_rng(2).uniform(-0.5, 0.5, size=(30, 6))
+    src = builder.AddSystem(HeldCommand(table))
+    builder.Connect(src.get_output_port(), arm.command)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    joints = arm.tool_pose.get_system()
+    plant_ctx = world.plant.CreateDefaultContext()
+    idx = int(world.tool_body.index())
+    for t in (0.0, 0.0371, 0.5, 1.0):
+        sim.AdvanceTo(t)
+        ctx = joints.GetMyContextFromRoot(sim.get_context())
+        v = arm.tool_pose.Eval(ctx)
+        world.plant.SetPositions(plant_ctx, arm.state.Eval(ctx)[:6])
+        X_ref = world.plant.EvalBodyPoseInWorld(plant_ctx, world.tool_body).GetAsMatrix4()
+        np.testing.assert_array_equal(v, X_ref.ravel(order="F"))
+        np.testing.assert_array_equal(v, arm.body_poses.Eval(ctx)[idx].GetAsMatrix4().ravel("F"))
+    assert not np.allclose(v, np.eye(4).ravel())
+
+
 def test_joint_limits_stop_the_joint():
     s = load_scenario(ROLL180)
     world = build_world(DiagramBuilder(), s, with_rig=False, kinematic=True)
@@ -141,3 +169,31 @@ def test_the_kinematic_loop_holds_the_command_between_frames(both_kinds):
     # Sampled at the frames, each sample is the command of the update after the previous frame:
     # it equals the joints' velocity at the frame (the arm follows it exactly).
     np.testing.assert_allclose(log["monitor_joint_speed"], np.abs(cmd), atol=1e-12)
+
+
+def test_the_kinematic_loop_reads_the_tool_pose_as_it_would_the_body_poses():
+    """The kinematic loop wires the arm's tool_pose (not body_poses) to the ideal sensor and the
+    monitor; rewired to body_poses (an ``extend`` callback) the same run logs the same values,
+    bit for bit."""
+    s = load_scenario(ROLL180, overrides=["duration_s=2.0", "arm_interface.kind=kinematic"])
+
+    def rewire(builder, loop):
+        for block in (loop.sensor, loop.monitor):
+            builder.Disconnect(loop.arm.tool_pose, block.GetInputPort("tool_pose"))
+            builder.Connect(loop.arm.body_poses, block.GetInputPort("body_poses"))
+
+    a, b = run_scenario(s), run_scenario(s, extend=rewire)
+    assert sorted(a.log) == sorted(b.log) and len(a.log["t"]) == 51
+
+    def timing(name):
+        return any(word in name for word in ("step_us", "compute_us", "wall"))
+
+    for name in a.log:
+        if timing(name):
+            continue
+        x, y = np.asarray(a.log[name]), np.asarray(b.log[name])
+        rows = a.log.rows(name)
+        if rows and len(rows) == len(x):  # a vector channel: its timing rows left out
+            keep = [i for i, row in enumerate(rows) if not timing(row)]
+            x, y = x[keep], y[keep]
+        np.testing.assert_array_equal(x, y, err_msg=name)

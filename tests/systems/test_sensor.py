@@ -173,6 +173,12 @@ def test_the_sensor_measures_what_capture_returns(rig):
             np.testing.assert_allclose(obs.m1[:, v1], uv1[:, v1], rtol=1e-12, atol=1e-9)
             np.testing.assert_allclose(obs.m2[:, v2], uv2[:, v2], rtol=1e-12, atol=1e-9)
             missing += np.count_nonzero(~v1) + np.count_nonzero(~v2)
+            # The same pose through the tool_pose input (the kinematic loop's): the same vector.
+            ctx2 = sensor.CreateDefaultContext()
+            ctx2.SetTime(k / 25.0)
+            X4 = RigidTransform(X).GetAsMatrix4()
+            sensor.GetInputPort("tool_pose").FixValue(ctx2, X4.ravel(order="F"))
+            np.testing.assert_array_equal(sensor.measure(ctx2), sensor.measure(ctx))
     assert missing > 0
 
 
