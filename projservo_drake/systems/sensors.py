@@ -14,7 +14,7 @@ any sensor (:mod:`projservo_drake.systems.faults`).
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from projservo_drake.observations import observation_size, pack_observation
 from projservo_drake.rig import MarkerProjection, PinholeCamera
@@ -162,7 +162,8 @@ class StereoSensor(LeafSystem):
     frame times ``k / rate_hz`` and shows the frame captured ``latency_frames``
     frames before (the newest one when 0; ``t_capture`` < 0 before the first).
 
-    State: a ring of ``latency_frames + 1`` captures, newest last. At each frame
+    State: a ring of ``latency_frames + 1`` captures, newest last, one discrete state group
+    each (the output is the oldest group's value, a state output port). At each frame
     time the periodic update calls :meth:`measure` for a fresh capture, stamps
     its ``t_capture`` and pushes it into the ring. A sensor that keeps other
     state (e.g. the images it detected in) asks for an unrestricted update
@@ -180,17 +181,12 @@ class StereoSensor(LeafSystem):
         empty = pack_observation(
             np.zeros((2, self._n)), np.zeros((2, self._n)), np.zeros(self._n), np.zeros(self._n), -1
         )
-        self._ring = self.DeclareDiscreteState(np.tile(empty, self._slots))
+        self._ring = [self.DeclareDiscreteState(empty) for _ in range(self._slots)]
         if unrestricted:
             self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._unrestricted)
         else:
-            self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._discrete)
-        self.DeclareVectorOutputPort(
-            "observations",
-            BasicVector(self._size),
-            self._output,
-            prerequisites_of_calc={self.discrete_state_ticket(self._ring)},
-        )
+            self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._push)
+        self.DeclareStateOutputPort("observations", self._ring[0])
 
     @property
     def n_markers(self) -> int:
@@ -207,28 +203,19 @@ class StereoSensor(LeafSystem):
     def on_frame(self, context, state) -> None:
         """With ``unrestricted``: writes the sensor's other state after a capture."""
 
-    def _push(self, context, new) -> np.ndarray:
-        # The ring shifted by one capture, ``new`` (t_capture stamped) last: one array.
-        ring = context.get_discrete_state(self._ring).get_value()
-        size = self._size
-        out = np.empty(ring.shape[0])
-        out[:-size] = ring[size:]
-        out[-size:] = new
-        out[-1] = context.get_time()
-        return out
-
-    def _discrete(self, context, discrete_state):
-        ring = self._push(context, self.measure(context))
-        discrete_state.get_mutable_vector(self._ring).set_value(ring)
+    def _push(self, context, discrete_state) -> None:
+        # The ring shifted by one capture (group i takes group i + 1's value), then a fresh
+        # capture, its t_capture stamped, in the newest group.
+        ring = self._ring
+        for older, newer in zip(ring[:-1], ring[1:]):
+            discrete_state.get_mutable_vector(older).SetFrom(context.get_discrete_state(newer))
+        newest = discrete_state.get_mutable_vector(ring[-1])
+        newest.set_value(self.measure(context))
+        newest.SetAtIndex(self._size - 1, context.get_time())
 
     def _unrestricted(self, context, state):
-        ring = self._push(context, self.measure(context))
-        state.get_mutable_discrete_state(self._ring).set_value(ring)
+        self._push(context, state.get_mutable_discrete_state())
         self.on_frame(context, state)
-
-    def _output(self, context, output):
-        ring = context.get_discrete_state(self._ring).get_value()
-        output.SetFromVector(ring[: self._size])
 
 
 class IdealStereoSensor(StereoSensor):
