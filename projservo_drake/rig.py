@@ -189,8 +189,9 @@ class MarkerProjection:
         if key != last_key:
             p_W = X_WT[:3, :3] @ self.p_TM + X_WT[:3, 3:4]
             uv, depth = self.stacked.project(p_W)
-            for a in (p_W, uv, depth):
-                a.flags.writeable = False
+            p_W.setflags(write=False)
+            uv.setflags(write=False)
+            depth.setflags(write=False)
             value = (p_W, uv, depth)
             self._last = (key, value)
         return value

@@ -252,10 +252,9 @@ class KinematicJoints(LeafSystem):
     def _update(self, context, discrete_state):
         # [q, w] now is the state output's value (cached when the controller, updated at the
         # same time, has read the joints), then t_k.
-        x = np.empty(2 * self._n + 1)
+        x = discrete_state.get_mutable_vector(self._x).get_mutable_value()
         x[:-1] = self._state_port.Eval(context)
         x[-1] = context.get_time()
-        discrete_state.get_mutable_vector(self._x).set_value(x)
 
 
 def add_kinematic_interface(

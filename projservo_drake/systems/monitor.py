@@ -126,6 +126,13 @@ class GroundTruthMonitor(LeafSystem):
             raise AssertionError("MonitorLayout and GroundTruthMonitor._calc_sample disagree")
         self._last_errors = (None, None)  # _errors_of's last pose and its errors
         self._tol = (image_tol_px, marker_tol_m, hold_s)
+        # marker_error_m then image_error_px, adjacent in the sample, and their tolerances
+        self._sl_errors = slice(self._sl_marker.start, self._sl_image.stop)
+        if self._sl_marker.stop != self._sl_image.start:
+            raise AssertionError("MonitorLayout: marker_error_m and image_error_px not adjacent")
+        n_m = self._sl_marker.stop - self._sl_marker.start
+        n_i = self._sl_image.stop - self._sl_image.start
+        self._tol_errors = np.array([marker_tol_m] * n_m + [image_tol_px] * n_i, float)
         self._stop = stop_when_converged
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
@@ -190,13 +197,9 @@ class GroundTruthMonitor(LeafSystem):
 
     def _convergence_errors(self, context):
         """The sample's marker_error_m and image_error_px at ``context`` (they depend on the
-        tool pose only): those of the logger's sample at this frame when the pose is the same
-        (the kinematic loop: the sample's cache entry is up to date, read without a pose), else
-        computed (the dynamic loop, where the update sees the plant after its step at this time
-        and the logger before it)."""
-        if not self._sample_cache.is_out_of_date(context):
-            y = self._sample.Eval(context)
-            return y[self._sl_marker], y[self._sl_image]
+        tool pose only): those of the logger's sample at this frame when the pose is the same,
+        else computed (the dynamic loop, where the update sees the plant after its step at this
+        time and the logger before it). (:meth:`_update` reads an up-to-date sample first.)"""
         X_WT = tool_pose_input(context, self._tool_pose, self._poses, self._body_index)
         p, uv, _ = self._projection(X_WT)
         return self._errors_of(X_WT, p, uv)
@@ -207,11 +210,17 @@ class GroundTruthMonitor(LeafSystem):
 
     def _update(self, context, discrete_state):
         image_tol, marker_tol, hold = self._tol
-        marker_err, img_err = self._convergence_errors(context)
+        if not self._sample_cache.is_out_of_date(context):
+            # The logger's sample at this frame (the kinematic loop): both errors in one test
+            # (a max within its tolerance is every entry within it, NaN in neither).
+            y = self._sample.Eval(context)
+            ok = bool((y[self._sl_errors] <= self._tol_errors).all())
+        else:
+            marker_err, img_err = self._convergence_errors(context)
+            ok = bool(marker_err.max() <= marker_tol and img_err.max() <= image_tol)
         hold_start0, converged_at0 = context.get_discrete_state(self._conv).get_value().tolist()
         hold_start, converged_at = hold_start0, converged_at0
         t = context.get_time()
-        ok = bool(marker_err.max() <= marker_tol and img_err.max() <= image_tol)
         if converged_at < 0:
             if not ok:
                 hold_start = -1.0

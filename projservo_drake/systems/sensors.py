@@ -269,17 +269,18 @@ class IdealStereoSensor(StereoSensor):
         stacked = self._stacked
         uv, depth = self._projection(X_WT)[1:]  # (2, 2, N), (2, N), read-only
         X_WF = X_WT @ self._X_TF  # world.face_normal_and_centre
-        if self._noise > 0:
-            rng = self._rng(self.frame_index(context.get_time()))  # default_rng([seed, k])
-            uv = uv + rng.normal(0.0, self._noise, size=uv.shape)
-        valid = stacked.in_image(uv, depth)  # (2, N)
-        away = (stacked.p_WC - X_WF[:3, 3]) @ X_WF[:3, 2] <= 0
-        if away.any():
-            valid[away] &= self._off_face
         N = self._n
         obs = np.empty(self._size)
         pixels = obs[: 4 * N].reshape(uv.shape)
-        pixels[...] = uv
+        if self._noise > 0:  # the noisy pixels written in place
+            rng = self._rng(self.frame_index(context.get_time()))  # default_rng([seed, k])
+            np.add(uv, rng.normal(0.0, self._noise, size=uv.shape), out=pixels)
+        else:
+            pixels[...] = uv
+        valid = stacked.in_image(pixels, depth)  # (2, N)
+        away = (stacked.p_WC - X_WF[:3, 3]) @ X_WF[:3, 2] <= 0
+        if True in away.tolist():
+            valid[away] &= self._off_face
         if not valid.all():
             np.copyto(pixels, np.nan, where=~valid[:, None, :])
         obs[4 * N : 6 * N] = valid.ravel()
