@@ -174,6 +174,7 @@ class KinematicJoints(LeafSystem):
         # (one test for both: a difference of two doubles is > 0 exactly when x > y).
         self._sign = np.array([[1.0], [-1.0]])
         self._bound = np.stack([self._lo, -self._hi])
+        self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
         self._tau = float(lag_s)
         self._plant = plant
         # A scratch context of the (not simulated) plant, for the body poses only: written
@@ -231,9 +232,21 @@ class KinematicJoints(LeafSystem):
     def _calc_state(self, context, output):
         x = context.get_discrete_state(self._x).get_value()
         n = self._n
-        q, w = self.advance(
-            x[:n], x[n : 2 * n], self._u.Eval(context), context.get_time() - x[2 * n]
-        )
+        u = self._u.Eval(context)
+        if self._tau == 0:
+            # advance() without a lag, in floats (the same two roundings a joint, q + u dt):
+            # the usual case, no joint reaching a limit, in a few Python operations.
+            xl, ul = x.tolist(), u.tolist()
+            dt = context.get_time() - xl[2 * n]
+            state = [q + v * dt for q, v in zip(xl, ul)]
+            for lo, q, hi in zip(self._lo_list, state, self._hi_list):
+                if not lo < q < hi:
+                    break
+            else:
+                state.extend(ul)
+                output.SetFromVector(state)
+                return
+        q, w = self.advance(x[:n], x[n : 2 * n], u, context.get_time() - x[2 * n])
         output.SetFromVector(np.concatenate([q, w]))
 
     def _calc_poses(self, context, value):

@@ -197,3 +197,35 @@ def test_the_kinematic_loop_reads_the_tool_pose_as_it_would_the_body_poses():
             keep = [i for i, row in enumerate(rows) if not timing(row)]
             x, y = x[keep], y[keep]
         np.testing.assert_array_equal(x, y, err_msg=name)
+
+
+def test_the_state_output_is_advance_exactly():
+    """KinematicJoints' state output (its float fast path when no joint reaches a limit) is
+    advance() of the numpy arrays, bit for bit: joints inside, at and beyond the limits, NaN."""
+    from projservo_drake.systems.arm import KinematicJoints
+
+    s = load_scenario(ROLL180)
+    world = build_world(DiagramBuilder(), s, with_rig=False, kinematic=True)
+    lo, hi = world.q_lower, world.q_upper
+    joints = KinematicJoints(
+        plant=world.plant, q_start=np.zeros(6), q_lower=lo, q_upper=hi, period=PERIOD, offset=0.0
+    )
+    ctx = joints.CreateDefaultContext()
+    rng = np.random.default_rng(4)
+    reached = 0
+    for k in range(300):
+        q = rng.uniform(lo, hi)
+        u = rng.normal(scale=rng.choice([0.1, 3.0]), size=6)
+        if k % 50 == 7:
+            u[k % 6] = np.nan
+        t_k = 0.04 * rng.integers(0, 10)
+        dt = rng.uniform(0.0, 0.2)
+        ctx.get_mutable_discrete_state(0).set_value(np.concatenate([q, rng.normal(size=6), [t_k]]))
+        joints.get_input_port(0).FixValue(ctx, u)
+        ctx.SetTime(t_k + dt)
+        w = ctx.get_discrete_state(0).get_value()[6:12]
+        q_ref, w_ref = joints.advance(q, w, u, ctx.get_time() - t_k)  # the block's dt
+        x = joints.GetOutputPort("state").Eval(ctx)
+        np.testing.assert_array_equal(x, np.concatenate([q_ref, w_ref]))
+        reached += not ((q_ref > lo) & (q_ref < hi)).all()
+    assert 20 < reached < 280
