@@ -19,7 +19,15 @@ sensor frame (``us_per_frame_kinematic``, ``python_us_per_frame_dynamic``: the d
 wall time beyond the plant's) and the machine's load average before and after
 (``load_avg``: timings on a shared machine are only comparable at a similar load).
 
+With ``--profile``, one more kinematic run with every Python callback of the loop's blocks
+timed (each output calculation and event handler their systems declare, the time they spend
+in the callbacks they evaluate left out): a table of microseconds a frame by system and
+callback, the rest of the wall time being Drake's own (events, C++ systems, the timers' own
+cost, about a microsecond a callback); the JSON object then also has
+``profile_us_per_frame_kinematic`` (``"system/callback"`` -> us a frame, and ``"drake"``).
+
     python benchmarks/loop_cost.py [--scenario diagrams/roll180.yaml] [--repeat 3] [--json]
+                                   [--profile]
 """
 
 import argparse
@@ -47,6 +55,76 @@ def _loop_wall(scenario, model) -> float:
     t0 = time.perf_counter()
     sim.AdvanceTo(scenario.duration_s)
     return time.perf_counter() - t0
+
+
+#: LeafSystem's declarations of a per-step callback: (argument position, keyword) of it
+_CALLBACKS = {
+    "DeclareVectorOutputPort": (2, "calc"),
+    "DeclareAbstractOutputPort": (2, "calc"),
+    "DeclarePeriodicDiscreteUpdateEvent": (2, "update"),
+    "DeclarePeriodicUnrestrictedUpdateEvent": (2, "update"),
+    "DeclarePeriodicPublishEvent": (2, "publish"),
+    "DeclarePerStepDiscreteUpdateEvent": (0, "update"),
+    "DeclarePerStepUnrestrictedUpdateEvent": (0, "update"),
+    "DeclarePerStepPublishEvent": (0, "publish"),
+}
+
+
+def _profiled_loop(scenario, model):
+    """(wall s, {(system, callback name): exclusive s}) of one loop whose Python callbacks are
+    timed: LeafSystem's declarations wrap them while the diagram is built."""
+    from collections import defaultdict
+
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import LeafSystem
+
+    from projservo_drake.diagram import build_closed_loop
+
+    exclusive = defaultdict(float)
+    stack = []  # the time of the callbacks evaluated inside each running one
+
+    def timed(system, fn):
+        name = getattr(fn, "__name__", "callback")
+        if name == "<lambda>":
+            name = "lambda"
+
+        def callback(*args):
+            t0 = time.perf_counter()
+            stack.append(0.0)
+            try:
+                return fn(*args)
+            finally:
+                dt = time.perf_counter() - t0
+                exclusive[(system, name)] += dt - stack.pop()
+                if stack:
+                    stack[-1] += dt
+
+        return callback
+
+    def wrapping(declare, position, keyword):
+        def declare_timed(self, *args, **kwargs):
+            if keyword in kwargs:
+                kwargs[keyword] = timed(self, kwargs[keyword])
+            elif len(args) > position and callable(args[position]):
+                args = (*args[:position], timed(self, args[position]), *args[position + 1 :])
+            return declare(self, *args, **kwargs)
+
+        return declare_timed
+
+    originals = {name: getattr(LeafSystem, name) for name in _CALLBACKS}
+    try:
+        for name, (position, keyword) in _CALLBACKS.items():
+            setattr(LeafSystem, name, wrapping(originals[name], position, keyword))
+        loop = build_closed_loop(scenario, projective_model=model)
+    finally:
+        for name, declare in originals.items():
+            setattr(LeafSystem, name, declare)
+    sim = Simulator(loop.diagram)
+    sim.Initialize()
+    exclusive.clear()  # (initialization's calls)
+    t0 = time.perf_counter()
+    sim.AdvanceTo(scenario.duration_s)
+    return time.perf_counter() - t0, dict(exclusive)
 
 
 def _plant_only_wall(scenario) -> float:
@@ -80,6 +158,7 @@ def main(argv=None) -> int:
     p.add_argument("--repeat", type=int, default=3, help="runs per figure (median)")
     p.add_argument("--smoke", action="store_true", help="a short, small version (tests)")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--profile", action="store_true", help="time each block's callbacks too")
     args = p.parse_args(argv)
     from projservo_drake.identify import projective_model_for
     from projservo_drake.scenario import load_scenario
@@ -133,6 +212,17 @@ def main(argv=None) -> int:
     )
     print(f"law {result['law']}, {T:g} s simulated, median of {max(1, args.repeat)} runs")
     print(f"load average {result['load_avg'][0]:.2f} before, {result['load_avg'][1]:.2f} after")
+    if args.profile:
+        wall, exclusive = _profiled_loop(kinematic, model)
+        per_frame = {}
+        for (system, name), seconds in sorted(exclusive.items(), key=lambda kv: -kv[1]):
+            key = f"{system.get_name()}/{name}"
+            per_frame[key] = per_frame.get(key, 0.0) + seconds / frames * 1e6
+        per_frame["drake"] = (wall - sum(exclusive.values())) / frames * 1e6
+        result["profile_us_per_frame_kinematic"] = per_frame
+        print(f"kinematic loop, profiled: {wall / frames * 1e6:.0f} us a frame (timers included)")
+        for key, us in per_frame.items():
+            print(f"  {key:<52} {us:>7.1f} us/frame")
     if args.json:
         print(json.dumps(result))
     return 0

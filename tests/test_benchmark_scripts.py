@@ -115,3 +115,29 @@ def test_benchmark_runs_in_smoke_mode(script, tmp_path):
     if script in INNER_KEYS:
         assert all(set(v) == INNER_KEYS[script] for v in result.values()), result
     assert not list(tmp_path.iterdir())  # nothing written into the working directory
+
+
+def test_loop_cost_profile_names_the_blocks(tmp_path):
+    """loop_cost.py --profile adds the kinematic loop's microseconds a frame by system and
+    callback: the loop's Python blocks are there, and with Drake's rest they add up to the
+    profiled run's wall time (no callback counted twice)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
+    r = subprocess.run(
+        [sys.executable, str(BENCHMARKS / "loop_cost.py"), "--smoke", "--json", "--profile"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    result = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(result) == KEYS["loop_cost.py"] | {"profile_us_per_frame_kinematic"}
+    profile = result["profile_us_per_frame_kinematic"]
+    systems = {key.split("/")[0] for key in profile}
+    assert {"stereo_sensor", "ground_truth_monitor", "kinematic_joints", "drake"} <= systems
+    assert all(math.isfinite(us) and us >= 0 for us in profile.values()), profile
+    line = next(x for x in r.stdout.splitlines() if x.startswith("kinematic loop, profiled"))
+    total = float(line.split(":")[1].split("us")[0])
+    assert sum(profile.values()) == pytest.approx(total, abs=1.0)
