@@ -238,7 +238,7 @@ class KinematicJoints(LeafSystem):
             # the usual case, no joint reaching a limit, in a few Python operations.
             xl, ul = x.tolist(), u.tolist()
             dt = context.get_time() - xl[2 * n]
-            state = [q + v * dt for q, v in zip(xl, ul)]
+            state = [q + v * dt for q, v in zip(xl, ul)]  # (zip: the n joints of q_k)
             for lo, q, hi in zip(self._lo_list, state, self._hi_list):
                 if not lo < q < hi:
                     break
