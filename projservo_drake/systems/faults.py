@@ -20,6 +20,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from projservo_drake.observations import observation_size, pack_observation, unpack_observation
+from projservo_drake.systems.sensors import FrameGenerators
 
 #: the third element of a frame's fault seed (keeps the stream apart from the noise's)
 FAULT_STREAM = 7
@@ -45,17 +46,24 @@ def add_outliers(views, image_sizes, prob: float, rng):
     return out
 
 
-def frame_faults(obs_vector, *, n_markers, image_sizes, rate_hz, drop_prob, outlier_prob, seed):
+def frame_faults(
+    obs_vector, *, n_markers, image_sizes, rate_hz, drop_prob, outlier_prob, seed, generators=None
+):
     """(dropped, faulted observation) of one delivered capture (pure; t_capture >= 0).
 
     The generator of the frame ``round(t_capture * rate_hz)`` first decides the
     drop (one uniform, drawn whenever a fault is on), then the outliers (drawn
     for a dropped frame too: the caller delivers them when there is no earlier
-    frame to deliver instead).
+    frame to deliver instead). generators: a
+    :class:`~projservo_drake.systems.sensors.FrameGenerators` of ``(seed, FAULT_STREAM)``
+    to draw that generator from (the same stream, cheaper), else numpy's default_rng.
     """
     obs = unpack_observation(obs_vector, n_markers)
     frame = int(round(obs.t_capture * rate_hz))
-    rng = np.random.default_rng([int(seed), frame, FAULT_STREAM])
+    if generators is not None:
+        rng = generators(frame)  # np.random.default_rng([seed, frame, FAULT_STREAM])
+    else:
+        rng = np.random.default_rng([int(seed), frame, FAULT_STREAM])
     dropped = bool(rng.random() < drop_prob)
     if outlier_prob <= 0:
         return dropped, np.asarray(obs_vector)
@@ -97,6 +105,7 @@ class FrameFaults(LeafSystem):
         self._drop = float(drop_prob)
         self._outlier = float(outlier_prob)
         self._seed = int(seed)
+        self._generators = FrameGenerators(head=(self._seed,), tail=(FAULT_STREAM,))
         self._in = self.DeclareVectorInputPort("observations", self._size)
         empty = np.full(self._size + 1, -1.0)
         self._state = self.DeclareDiscreteState(empty)
@@ -127,6 +136,7 @@ class FrameFaults(LeafSystem):
             drop_prob=self._drop,
             outlier_prob=self._outlier,
             seed=self._seed,
+            generators=self._generators,
         )
         if dropped and state[-1] >= 0:
             return state[1:]
