@@ -139,9 +139,7 @@ def image_gap_px(P1, P2, A, A_target, use) -> float:
     """
     if _jit.ENABLED:
         try:  # the model's cameras: float64 arrays (the kernel checks the shapes)
-            gap = _kernels.image_gap(
-                P1, P2, _c64(A), _c64(A_target), _jit.mask(use)
-            )
+            gap = _kernels.image_gap(P1, P2, _c64(A), _c64(A_target), _jit.mask(use))
         except TypingError:  # not arrays: the reference takes them
             gap = -1.0
         if not gap < 0.0:
