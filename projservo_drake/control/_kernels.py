@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from projservo_drake.projective._jit import kernel
-from projservo_drake.projective._kernels import _NP_IN, _pymax
+from projservo_drake.projective._kernels import _I0, _NP, _NP_IN, _TRUE, _pymax, _pymin
 
 # Components whose rate is held at 0, by FusedBranch code: ROTATION_FIRST holds τ,
 # TRANSLATION_FIRST holds θr (control.direct.direct_two).
@@ -21,7 +21,7 @@ _ROTATION_FIRST = 2
 _TRANSLATION_FIRST = 3
 
 
-@kernel(error_model="numpy")
+@kernel(**_NP)
 def direct_velocity(k, e0, e1, e2, l0, l1, l2, e_ref, de_ref, q0, q1, q2, branch, limit, v_max):
     """q̇ (n,) of a direct law and whether it is finite (nothing else is checked here).
 
@@ -52,7 +52,7 @@ def direct_velocity(k, e0, e1, e2, l0, l1, l2, e_ref, de_ref, q0, q1, q2, branch
         r1 = 0.0
     n = q0.shape[0]
     qdot = np.empty(n)
-    finite = True
+    finite = _TRUE
     peak = 0.0
     for j in range(n):
         v = r0 * q0[j] + r1 * q1[j]
@@ -69,7 +69,7 @@ def direct_velocity(k, e0, e1, e2, l0, l1, l2, e_ref, de_ref, q0, q1, q2, branch
     return qdot, finite
 
 
-@kernel(error_model="numpy")
+@kernel(**_NP)
 def image_gap(P1, P2, A, At, use):
     """The largest image distance (px) between the columns of A and At (4, N) where use (N,) is
     set, in either camera P1, P2 (3, 4); 0 when none is used (control.finish.image_gap_px: np.max,
@@ -114,7 +114,7 @@ def _nan_to_num(x, nan):
     return x
 
 
-@kernel(error_model="numpy")
+@kernel(**_NP)
 def truth_sample(X_WT, p, uv, depth, state, command, status, goal_p, goal_px, X_TF, p_WC, bounds,
                  c0, c01, c01_L2):  # fmt: skip
     """The ground-truth monitor's sample: control.monitor_math.truth_sample_reference in one
@@ -131,7 +131,7 @@ def truth_sample(X_WT, p, uv, depth, state, command, status, goal_p, goal_px, X_
     if not shapes:
         return np.empty(0)
     y = np.empty(N + k * N + 2 * k + 1 + 3 * n + 3 + 9 + 1 + 2 * k * N + 2)
-    i = 0
+    i = _I0
     for m in range(N):  # marker_error_m
         a = p[0, m] - goal_p[0, m]
         b = p[1, m] - goal_p[1, m]
@@ -160,7 +160,7 @@ def truth_sample(X_WT, p, uv, depth, state, command, status, goal_p, goal_px, X_
         y[i] = (a * nz[0] + b * nz[1] + c * nz[2]) / math.sqrt(a * a + b * b + c * c)
         i += 1
     for cam in range(k):  # out_of_image
-        out = 0
+        out = _I0
         for m in range(N):
             u, v = uv[cam, 0, m], uv[cam, 1, m]
             inside = depth[cam, m] > 0.0 and u >= 0.0 and v >= 0.0
@@ -169,7 +169,7 @@ def truth_sample(X_WT, p, uv, depth, state, command, status, goal_p, goal_px, X_
                 out += 1
         y[i] = out
         i += 1
-    finite = True
+    finite = _TRUE
     for j in range(n):
         if not math.isfinite(command[j]):
             finite = False
@@ -195,7 +195,7 @@ def truth_sample(X_WT, p, uv, depth, state, command, status, goal_p, goal_px, X_
     s = 0.0
     if c01_L2 >= 1e-12:
         s = (ce[0] - c0[0]) * c01[0] + (ce[1] - c0[1]) * c01[1] + (ce[2] - c0[2]) * c01[2]
-        s = min(max(s / c01_L2, 0.0), 1.0)
+        s = _pymin(_pymax(s / c01_L2, 0.0), 1.0)  # min(max()): no overload of its own
     a = ce[0] - (c0[0] + s * c01[0])
     b = ce[1] - (c0[1] + s * c01[1])
     c = ce[2] - (c0[2] + s * c01[2])

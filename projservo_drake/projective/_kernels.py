@@ -48,8 +48,10 @@ from numba.core.errors import TypingError  # noqa: F401  (raised for arguments o
 
 from projservo_drake.projective._jit import kernel
 
-_PY = {"error_model": "python"}
-_NP = {"error_model": "numpy"}
+# No kernel is called through a C function pointer (numba.cfunc, first-class function
+# arguments): none needs the C wrapper numba would otherwise compile beside the Python one.
+_PY = {"error_model": "python", "no_cfunc_wrapper": True}
+_NP = {"error_model": "numpy", "no_cfunc_wrapper": True}
 # The helpers (a leading underscore) are called by kernels only, never from Python: compiled
 # without the Python and C wrappers that a kernel called from Python needs (about a third of a
 # small helper's compile time, and less code for every kernel that links it in).
@@ -61,6 +63,14 @@ _NP_IN = dict(_NP, **_INNER)
 OK, NOT_REACHABLE, SINGULAR, DEGENERATE = 0, 1, 2, 3
 
 _PARALLEL_PLANES = 1e-12  # partition._PARALLEL_PLANES
+# Starting values of loop-carried counters, indices and flags: numpy scalars (int64, bool), not
+# Python literals. A literal 0 or True is typed Literal[int](0) / Literal[bool](True) first and
+# widened only when the loop's back edge is seen, which costs numba's type inference one more
+# pass over every statement of the function (issue 18).
+_I0 = np.int64(0)
+_I1M = np.int64(-1)
+_TRUE = np.bool_(True)
+_FALSE = np.bool_(False)
 _TWO_PI = 2.0 * math.pi
 
 
@@ -257,7 +267,7 @@ def _eigh(G, w, V):
     e[n - 1] = 0.0
     eps = 2.220446049250313e-16
     for l in range(n):
-        it = 0
+        it = _I0
         while True:
             m = l
             while m < n - 1:
@@ -326,7 +336,7 @@ def _svd_columns(A, V):
     """
     m, n = A.shape
     for _sweep in range(80):
-        rotated = False
+        rotated = _FALSE
         for p in range(n - 1):
             for q in range(p + 1, n):
                 alpha = 0.0
@@ -370,7 +380,7 @@ def pinv_solve(J, e, rcond):
     x = np.empty(n)
     for j in range(n):
         x[j] = 0.0
-    finite = True
+    finite = _TRUE
     for i in range(m):
         if not math.isfinite(e[i]):
             finite = False
@@ -556,7 +566,7 @@ def _triangulate_point(P1, P2, u1, v1, u2, v2, X, k, A, G, V, w, v, x1, x2):
     if not _null_vector(A, G, v):
         _eye(V)
         _svd_columns(A, V)
-        best, kb = math.inf, 0
+        best, kb = math.inf, _I0
         for c in range(4):
             s = A[0, c] * A[0, c] + A[1, c] * A[1, c] + A[2, c] * A[2, c] + A[3, c] * A[3, c]
             if s < best:
@@ -731,8 +741,8 @@ def stacked_image_rows(H_bar, ops_q, M_home, P1, P2, m1, m2, g1, g2, use1, use2)
     """
     n = ops_q.shape[0]
     N = M_home.shape[1]
-    K = 0
-    K1 = 0
+    K = _I0
+    K1 = _I0
     for k in range(N):
         if use1[k]:  # (no int(bool): its overload is one more compile)
             K += 1
@@ -744,7 +754,7 @@ def stacked_image_rows(H_bar, ops_q, M_home, P1, P2, m1, m2, g1, g2, use1, use2)
     Mh = np.empty(4)
     M = np.empty(4)
     JM = np.empty((4, n))
-    row = np.int64(0)  # not a literal: see image_jacobians
+    row = _I0  # not a literal: see image_jacobians
     for cam in range(2):
         P = P1 if cam == 0 else P2
         use = use1 if cam == 0 else use2
@@ -908,7 +918,7 @@ def _axis_planes(x, y, p1, p2):
     for i in range(4):
         yo[i] = y[i] - c * x[i]
     _unit(yo)
-    kmin, vmin = 0, math.inf
+    kmin, vmin = _I0, math.inf
     for i in range(4):
         v = x[i] * x[i] + yo[i] * yo[i]
         if v < vmin:
@@ -1013,7 +1023,7 @@ def _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, statu
     G = np.empty((n, n))
     w = np.empty(n)
     V = np.empty((n, n))
-    converged = True
+    converged = _TRUE
     for i in range(3):
         u0, u1 = (1, 2) if i == 0 else ((3, 4) if i == 1 else (0, 3))
         for j in range(n):
@@ -1093,7 +1103,7 @@ def _hinge_angle(F, a, a_t, cos_planes, Hr):
     _vm(tH, Hr, tH2)
     _vm(a, Hr, aH)
     c1, c2, c3 = _dot(tH, a), _dot(tH2, a), cos_planes
-    best, kb, ps, pc = -1.0, 0, 0.0, 0.0
+    best, kb, ps, pc = -1.0, _I0, 0.0, 0.0
     for j in range(K):
         for r in range(4):
             x[r] = F[r, j]
@@ -1319,8 +1329,13 @@ def fused_rotation(theta_r, theta_p, q_r, H_r, q_p, H_p, ops_q, rank_rtol):
     reference does; 2: shapes that do not fit (nothing computed, the caller runs the reference).
     """
     n = ops_q.shape[0]
-    q = np.zeros(n)
-    Hs = np.zeros((4, 4))
+    q = np.empty(n)
+    Hs = np.empty((4, 4))
+    for j in range(n):  # (np.empty and loops: np.zeros is three more overloads to compile)
+        q[j] = 0.0
+    for r in range(4):
+        for c in range(4):
+            Hs[r, c] = 0.0
     shapes = ops_q.shape[1] == 4 and ops_q.shape[2] == 4 and q_r.shape[0] == n
     shapes = shapes and q_p.shape[0] == n and H_r.shape[0] == 4 and H_r.shape[1] == 4
     if not (shapes and H_p.shape[0] == 4 and H_p.shape[1] == 4 and n > 0):
@@ -1380,14 +1395,21 @@ def generator_inputs(A, valid, valid_target, q, q_home, H_hat, H_hat2, prismatic
     n = q_home.shape[0]
     use = np.empty(N, dtype=np.bool_)
     face = np.empty(0, dtype=np.int64)
-    H_bar = np.zeros((4, 4))
-    ops = np.zeros((n, 4, 4))
+    H_bar = np.empty((4, 4))
+    ops = np.empty((n, 4, 4))
+    for r in range(4):
+        for c in range(4):
+            H_bar[r, c] = 0.0
+    for j in range(n):
+        for r in range(4):
+            for c in range(4):
+                ops[j, r, c] = 0.0
     shapes = A.shape[0] == 4 and A.shape[1] == N and valid_target.shape[0] == N
     shapes = shapes and on_face.shape[0] == N and q.shape[0] == n and centre < N
     shapes = shapes and M_home.shape[0] == 4 and M_home.shape[1] == N and H_hat.shape[0] == n
     if not shapes:
         return 3, H_bar, ops, use, face
-    finite = True
+    finite = _TRUE
     for k in range(N):
         use[k] = valid[k] and valid_target[k]
         if use[k]:
@@ -1404,12 +1426,12 @@ def generator_inputs(A, valid, valid_target, q, q_home, H_hat, H_hat2, prismatic
         use, ok = prediction_gate(P1, P2, A, H_bar, M_home, use, gate2)
         if not ok:
             return 3, H_bar, ops, use, face
-    K = 0
+    K = _I0
     for k in range(N):
         if use[k] and on_face[k]:
             K += 1
     face = np.empty(K, dtype=np.int64)
-    K = 0
+    K = _I0
     for k in range(N):
         if use[k] and on_face[k]:
             face[K] = k
@@ -1466,7 +1488,9 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
     b0 = 81 + 9 * n  # fused_layout(n, kc)
     L = (b0, b0 + 1, b0 + 2, b0 + 2 + n, b0 + 18 + n, b0 + 24 + n, b0 + 24 + n + kc,
          b0 + 27 + n + kc, b0 + 27 + n + 2 * kc)  # fmt: skip
-    out = np.zeros(L[8] if extras else b0)
+    out = np.empty(L[8] if extras else b0)
+    for i in range(out.shape[0]):
+        out[i] = 0.0
     if extras:
         out[L[0]] = -1.0
     # The partition (the fields of partition_layout).
@@ -1541,7 +1565,7 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
         _axis_planes(A_c, A_cs, p1, p2)
 
     Hf = np.empty((3, 4, 4))
-    status = np.zeros(3, np.int64)
+    status = np.empty(3)  # float codes: no int64 array to compile here
     rows = np.empty(3)
     if not _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, status, rows):
         codes[9] = 2
@@ -1554,7 +1578,7 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
         vecs[2, i] = a[i]
         vecs[3, i] = a_s[i]
         vecs[4, i] = a_t[i]
-    worst = OK
+    worst = _I0  # OK
     for i in range(3):
         if (i == 0 and trans_zero) or (i == 1 and hinge_zero):
             continue
@@ -1596,7 +1620,10 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
         sr, cr1 = math.sin(theta_r), 1.0 - math.cos(theta_r)
         M0 = np.empty((4, 4))
         M1 = np.empty((4, 4))
-        Z = np.zeros((4, 4))
+        Z = np.empty((4, 4))
+        for r in range(4):
+            for c in range(4):
+                Z[r, c] = 0.0
         _rotation_exp(-tau, 0.0, Hs[0], Z, M0)
         _rotation_exp(-sr, cr1, Hs[1], Hs2[1], M1)
         T = np.empty((4, K))
@@ -1653,7 +1680,10 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
     for k in range(kc):
         out[L[5] + k] = signs[k]
     if guard and code == 0:
-        Hj = np.zeros((4, 4))
+        Hj = np.empty((4, 4))
+        for r in range(4):
+            for c in range(4):
+                Hj[r, c] = 0.0
         for j in range(n):
             for r in range(4):
                 for c in range(4):
@@ -1839,7 +1869,7 @@ def _kabsch(X0, idx, K, X, T):
     s = np.empty(3)
     for k in range(3):
         s[k] = math.sqrt(H[0, k] * H[0, k] + H[1, k] * H[1, k] + H[2, k] * H[2, k])
-    km = 0
+    km = _I0
     for k in range(1, 3):
         if s[k] < s[km]:
             km = k
@@ -1881,13 +1911,13 @@ def _fit_start(P1, P2, G, X0, m1, m2, use, T):
     A, LU, V = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
     w, v, x1, x2 = np.empty(4), np.empty(4), np.empty(3), np.empty(3)
     Y = np.empty(4)
-    both = 0
+    both = _I0
     for i in range(N):
         if use[0, i] and use[1, i]:
             both += 1
     # int64 from the start: a literal 0 would have type inference compile _kabsch once more for
     # K's first type, Literal[int](0), before the loop widens it.
-    K = np.int64(0)
+    K = _I0
     for i in range(N):
         if not (use[0, i] and use[1, i]):
             continue
@@ -1918,7 +1948,7 @@ def _fit_lm(T, X0, Pg, m, w, rows, max_iterations, u, A, b, Tn, un, An, bn, S, d
     N = X0.shape[1]
     cost = _fit_linearize(T, X0, Pg, m, w, u, A, b)
     mu = 1e-3
-    it = 0
+    it = _I0
     while it < max_iterations:
         it += 1
         tr = 0.0
@@ -2004,11 +2034,13 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
     if not (shapes and (one or (sigma.shape[0] == 2 and sigma.shape[1] == N))):
         return np.empty(0)  # the caller runs the reference
     L = (0, 5, 21, 37, 37 + 4 * N, 37 + 6 * N, 37 + 8 * N, 73 + 8 * N)  # fit_layout(N)
-    out = np.zeros(L[7])
+    out = np.empty(L[7])
+    for i in range(L[7]):
+        out[i] = 0.0
     use = np.empty((2, N), np.bool_)
     m = np.empty((2, 2, N))
-    code = FIT_OK
-    count = 0
+    code = _I0  # FIT_OK
+    count = _I0
     for i in range(N):
         for cam in range(2):
             mc = m1 if cam == 0 else m2
@@ -2045,10 +2077,10 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
     w = np.empty((2, N))
     rows = np.empty(N, np.bool_)
     miss = np.empty((2, N))
-    rejected = 0
-    iterations = 0
+    rejected = _I0
+    iterations = _I0
     while code == FIT_OK:
-        used = 0
+        used = _I0
         for i in range(N):
             rows[i] = use[0, i] or use[1, i]
             for cam in range(2):
@@ -2064,7 +2096,7 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
                                    bn, S, delta, E, LU, piv, ev, EV)  # fmt: skip
         if code != FIT_OK:
             break
-        wc, wi, worst = -1, -1, -1.0
+        wc, wi, worst = _I1M, _I1M, -1.0
         for cam in range(2):
             for i in range(N):
                 d0 = u[cam, 0, i] - m[cam, 0, i]
@@ -2120,7 +2152,7 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
                 acc += miss[cam, i] * miss[cam, i]
             out[L[4] + cam * N + i] = 1.0 if use[cam, i] else 0.0
             out[L[5] + cam * N + i] = miss[cam, i] if modelled[i] else math.nan
-    used = 0
+    used = _I0
     for cam in range(2):
         for i in range(N):
             if use[cam, i]:
