@@ -1393,8 +1393,8 @@ def generator_inputs(A, valid, valid_target, q, q_home, H_hat, H_hat2, prismatic
     """
     N = valid.shape[0]
     n = q_home.shape[0]
-    use = np.empty(N, dtype=np.bool_)
-    face = np.empty(0, dtype=np.int64)
+    use = np.empty(N, np.bool_)
+    face = np.empty(0, np.int64)
     H_bar = np.empty((4, 4))
     ops = np.empty((n, 4, 4))
     for r in range(4):
@@ -1430,7 +1430,7 @@ def generator_inputs(A, valid, valid_target, q, q_home, H_hat, H_hat2, prismatic
     for k in range(N):
         if use[k] and on_face[k]:
             K += 1
-    face = np.empty(K, dtype=np.int64)
+    face = np.empty(K, np.int64)
     K = _I0
     for k in range(N):
         if use[k] and on_face[k]:
@@ -1479,9 +1479,9 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
     the three degenerate flags of the Partition, bad input), angles (τ, θr, θp), Q (3, n) and
     H (3, 4, 4) the scaled q_hat and Ĥ (meaningful where the status is ok), S (3, n) descending
     singular values, VL (3, n) the equilibrated kernel vectors (the basis of a mechanism that is
-    not ok), vecs (5, 4) A_c, A_c*, a, a*, a_t. Bad input (codes[9] = 1: shapes, face indices or
+    not ok), vecs (5, 4) A_c, A_c*, a, a*, a_t. Bad input (out[9] = 1: shapes, face indices or
     centre out of range, fewer than 3 face markers) returns at once, and so does an eigenproblem
-    that does not converge (codes[9] = 2): the caller then runs the reference.
+    that does not converge (out[9] = 2): the caller then runs the reference.
     """
     n = ops_q.shape[0]
     kc = O.shape[0]
@@ -1493,17 +1493,16 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
         out[i] = 0.0
     if extras:
         out[L[0]] = -1.0
-    # The partition (the fields of partition_layout).
-    n = ops_q.shape[0]
+    # The partition. Codes and angles go to out[:13] at once; Q, H, S, VL, vecs are arrays of
+    # their own, copied into out (partition_layout) once complete: no slices or reshapes of out
+    # (each is more overloads to compile).
     N = A.shape[1]
     K = face.shape[0]
-    codes = out[:10]
-    angles = out[10:13]
-    Q = out[13 : 13 + 3 * n].reshape((3, n))
-    H = out[13 + 3 * n : 61 + 3 * n].reshape((3, 4, 4))
-    S = out[61 + 3 * n : 61 + 6 * n].reshape((3, n))
-    VL = out[61 + 6 * n : 61 + 9 * n].reshape((3, n))
-    vecs = out[61 + 9 * n : 81 + 9 * n].reshape((5, 4))
+    Q = np.empty((3, n))
+    H = np.empty((3, 4, 4))
+    S = np.empty((3, n))
+    VL = np.empty((3, n))
+    vecs = np.empty((5, 4))
     bad = A.shape[0] != 4 or ops_q.shape[1] != 4 or ops_q.shape[2] != 4 or K < 3 or n < 1
     bad = bad or P1.shape[0] != 3 or P1.shape[1] != 4 or P2.shape[0] != 3 or P2.shape[1] != 4
     bad = bad or ai.shape[0] != 4 or Fs.shape[0] != 4 or Fs.shape[1] != K or centre >= N
@@ -1512,13 +1511,13 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
         if face[k] < 0 or face[k] >= N:
             bad = True
     if bad:
-        codes[9] = 1
+        out[9] = 1
         return out
     a_s = target[0]
     A_cs = target[1]
     F, a, A_c, ok = face_side(A, face, ai, centre)
     if not ok:
-        codes[9] = 2
+        out[9] = 2
         return out
     tol2 = pixel_tol * pixel_tol
 
@@ -1549,7 +1548,8 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
         for k in range(K):
             s = 0.0
             for i in range(4):
-                s += (F[i, k] - A_c[i]) ** 2
+                d = F[i, k] - A_c[i]
+                s += d * d  # (** 2 is one more overload to compile; the same product)
             if k == 0 or s > best:
                 best = s
                 for i in range(4):
@@ -1568,7 +1568,7 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
     status = np.empty(3)  # float codes: no int64 array to compile here
     rows = np.empty(3)
     if not _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, status, rows):
-        codes[9] = 2
+        out[9] = 2
         return out
 
     hinge_zero = exact_parallel and cos_planes > 0.0
@@ -1586,12 +1586,12 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
             worst = NOT_REACHABLE
         elif status[i] == SINGULAR and worst != NOT_REACHABLE:
             worst = SINGULAR
-    codes[0] = worst
-    codes[1] = status[0]
-    codes[2] = status[1]
-    codes[3] = status[2]
-    codes[4] = trans_zero
-    codes[5] = hinge_zero
+    out[0] = worst
+    out[1] = status[0]
+    out[2] = status[1]
+    out[3] = status[2]
+    out[4] = trans_zero
+    out[5] = hinge_zero
     tau = 0.0
     theta_r = 0.0
     theta_p = 0.0
@@ -1646,26 +1646,36 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
                 theta_r, rows[1] = -theta_r, -rows[1]
             if theta_p < 0.0:
                 theta_p, rows[2] = -theta_p, -rows[2]
-        codes[5] = hinge_deg
-        codes[6] = trans_zero
-        codes[7] = hinge_deg
-        codes[8] = planar_deg
+        out[5] = hinge_deg
+        out[6] = trans_zero
+        out[7] = hinge_deg
+        out[8] = planar_deg
+    # Q, H, S, VL, vecs into out at partition_layout(n).
     for i in range(3):
+        kq = 13 + i * n
+        ks = 61 + 3 * n + i * n
         for j in range(n):
-            Q[i, j] = VL[i, j] * rows[i]
+            x = VL[i, j]
+            q = x * rows[i]
+            Q[i, j] = q
+            out[kq + j] = q
+            out[ks + j] = S[i, j]
+            out[ks + 3 * n + j] = x
+        kh = 13 + 3 * n + 16 * i
         for r in range(4):
             for c in range(4):
-                H[i, r, c] = Hf[i, r, c] * rows[i]
-    angles[0] = tau
-    angles[1] = theta_r
-    angles[2] = theta_p
+                h = Hf[i, r, c] * rows[i]
+                H[i, r, c] = h
+                out[kh + 4 * r + c] = h
+    for i in range(5):
+        for r in range(4):
+            out[61 + 9 * n + 4 * i + r] = vecs[i, r]
+    out[10] = tau
+    out[11] = theta_r
+    out[12] = theta_p
     if not extras or out[0] != 0.0:
         return out
-    Qm = out[13 : 13 + 3 * n].reshape((3, n))  # partition_layout(n)
-    Hm = out[13 + 3 * n : 61 + 3 * n].reshape((3, 4, 4))
-    vecs = out[61 + 9 * n : 81 + 9 * n].reshape((5, 4))
-    tau, theta_r, theta_p = out[10], out[11], out[12]
-    q_s, Hs, ts, code = fused_rotation(theta_r, theta_p, Qm[1], Hm[1], Qm[2], Hm[2], ops_q,
+    q_s, Hs, ts, code = fused_rotation(theta_r, theta_p, Q[1], H[1], Q[2], H[2], ops_q,
                                        rank_rtol)  # fmt: skip
     out[L[0]] = code
     out[L[1]] = ts
@@ -1674,7 +1684,7 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
     for r in range(4):
         for c in range(4):
             out[L[3] + 4 * r + c] = Hs[r, c]
-    v, signs = visibility_thresholds(vecs[2], Hm[0], Hm[1], theta_r, tau, out[7] == 1.0, O)
+    v, signs = visibility_thresholds(vecs[2], H[0], H[1], theta_r, tau, out[7] == 1.0, O)
     for i in range(6):
         out[L[4] + i] = v[i]
     for k in range(kc):
@@ -1688,7 +1698,7 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
             for r in range(4):
                 for c in range(4):
                     Hj[r, c] += q_s[j] * ops_q[j, r, c]
-        here, there, levels = fused_rotation_thresholds(vecs[2], Hj, Hm[0], tau, O, margin)
+        here, there, levels = fused_rotation_thresholds(vecs[2], Hj, H[0], tau, O, margin)
         if ts < here and ts < there:
             branch = 0  # FUSED
         else:
