@@ -32,6 +32,23 @@ type inference tries first); helpers have no Python wrapper (``_PY_IN``, ``_NP_I
 explicit code instead); and a kernel's LLVM module holds every helper it calls, optimized again
 there, so a run-time loop nested in fixed 4 x 4 loops (unrolled 16 times) is put outermost.
 
+Second pass (issue 18, numba 0.68, measured in one cold process): about 1 ms per operation
+whatever it is, 2-4 ms per array subscript. Typing a subscript tries the seven overloads of
+``operator.getitem`` that do not apply (strings, lists, dicts, ...) twice each before the array
+one, and lowering types it once more; each try looks up a cache keyed by the compile flags,
+whose hash ignores their values, so flags are compared option by option (a seventh of the
+whole compile). Type inference re-runs every statement until no type changes: a counter or flag
+that a loop updates and that starts as a Python literal (``0``, ``True``: Literal types) is
+widened only in the second run and costs a third, so such variables start from ``_I0``,
+``_TRUE``, ... (numpy scalars; every function is typed in two runs). ``np.zeros``, ``** 2``,
+``min``/``max``, slices and reshapes are more overloads, each compiled again per set of flags
+(the kernels use none); ``np.empty`` takes its dtype positionally everywhere (a keyword is
+another overload). No kernel has a C wrapper (``no_cfunc_wrapper``). Tried and not kept:
+``inline="always"`` on the helpers called once (numba's IR inliner made the untyped passes of
+structure_fit and partition_fused several times slower), Python wrappers on the helpers (so
+that kernels and helpers share two sets of flags instead of four: no gain), ``NUMBA_OPT`` 1
+or 2 (no change: LLVM's optimization level is not where the time goes).
+
 Error semantics follow the references: kernels mirroring Python-float code use numba's
 ``error_model="python"`` (a float division by zero raises ZeroDivisionError, as the reference
 does); where the reference divides numpy arrays (inf / NaN, no exception) they call ``_ndiv``.
