@@ -248,21 +248,13 @@ class MarkerStructure:
         instead, :func:`~projservo_drake.projective.stereo.reconstruct_points`.
         """
         if _jit.ENABLED:
-            try:  # float64 arrays and bool masks (the kernel checks the shapes)
-                out = _kernels.structure_fit(
-                    self.P1, self.P2, self.G, self.G_inv, self._Pg, self._X0z, self.M_home,
-                    self.modelled, m1, m2, valid1, valid2, np.full((1, 1), float(sigma_px)),
-                    self._eye, False, float(max_reprojection_px), 30, True, float(t_capture),
-                )  # fmt: skip
-            except _kernels.TypingError:  # not such arrays: the reference takes them
-                out = None
-            if out is not None and out.shape[0] > 1:
+            m1, m2, valid1, valid2 = _c64(m1), _c64(m2), _jit.mask(valid1), _jit.mask(valid2)
+            out = self._points_kernel(
+                m1, m2, valid1, valid2, t_capture, self._points_constants(sigma_px),
+                max_reprojection_px,
+            )  # fmt: skip
+            if out is not None:
                 return out
-            if out is not None and out.shape[0] == 1:  # no fit: every marker triangulated alone
-                valid = np.logical_and(valid1, valid2)
-                return reconstruct_points(
-                    self.P1, self.P2, m1, m2, valid, t_capture, max_reprojection_px
-                )
         return self.reconstruct_points_reference(
             m1,
             m2,
@@ -272,6 +264,55 @@ class MarkerStructure:
             sigma_px=sigma_px,
             max_reprojection_px=max_reprojection_px,
         )
+
+    def points_reconstructor(self, *, sigma_px: float, max_reprojection_px: float):
+        """``f(m1, m2, valid1, valid2, t_capture)``: :meth:`reconstruct_points` with the
+        weights and the outlier gate bound once (the reconstruction block's call, once a frame).
+        The pixels and masks are passed to the kernel as they are when they are writable
+        C-contiguous float64 and bool arrays (the views of the observation vector), else
+        converted."""
+        const = self._points_constants(sigma_px)
+        gate = float(max_reprojection_px)
+
+        def reconstruct(m1, m2, valid1, valid2, t_capture):
+            if _jit.ENABLED:
+                out = self._points_kernel(
+                    _c64(m1), _c64(m2), _jit.mask(valid1), _jit.mask(valid2), t_capture, const,
+                    gate,
+                )  # fmt: skip
+                if out is not None:
+                    return out
+            return self.reconstruct_points_reference(
+                m1, m2, valid1, valid2, t_capture, sigma_px=sigma_px, max_reprojection_px=gate
+            )
+
+        return reconstruct
+
+    def _points_constants(self, sigma_px) -> tuple:
+        """The structure-fit kernel's arguments before the pixels, and the weight's (1, 1)."""
+        head = (self.P1, self.P2, self.G, self.G_inv, self._Pg, self._X0z, self.M_home,
+                self.modelled)  # fmt: skip
+        return head, np.full((1, 1), float(sigma_px))
+
+    def _points_kernel(self, m1, m2, valid1, valid2, t_capture, const, max_reprojection_px):
+        """reconstruct_points by the structure-fit kernel (the arrays converted already), or
+        None when the reference must run."""
+        head, sigma = const
+        try:  # float64 arrays and bool masks (the kernel checks the shapes)
+            out = _kernels.structure_fit(
+                *head, m1, m2, valid1, valid2, sigma, self._eye, False,
+                float(max_reprojection_px), 30, True, float(t_capture),
+            )  # fmt: skip
+        except _kernels.TypingError:  # not such arrays: the reference takes them
+            return None
+        if out.shape[0] > 1:
+            return out
+        if out.shape[0] == 1:  # no fit: every marker triangulated alone
+            return reconstruct_points(
+                self.P1, self.P2, m1, m2, np.logical_and(valid1, valid2), t_capture,
+                max_reprojection_px,
+            )  # fmt: skip
+        return None
 
     def reconstruct_points_reference(
         self, m1, m2, valid1, valid2, t_capture: float, *, sigma_px: float, max_reprojection_px

@@ -60,6 +60,11 @@ class ProjectiveReconstruction(LeafSystem):
         self._structure = structure
         self._noise_px = noise_px
         self._sigma = _sigma(noise_px)
+        self._fit = None
+        if structure is not None:  # the fit's weights and gate bound once
+            self._fit = structure.points_reconstructor(
+                sigma_px=self._sigma, max_reprojection_px=self._max_px
+            )
         self._n = n_markers
         self._in = self.DeclareVectorInputPort("observations", observation_size(n_markers))
         self.DeclareVectorOutputPort(
@@ -79,9 +84,7 @@ class ProjectiveReconstruction(LeafSystem):
             stereo = self._stereo
             out = reconstruct_points(stereo.P1, stereo.P2, m1, m2, valid1 & valid2, t, self._max_px)
         else:
-            out = self._structure.reconstruct_points(
-                m1, m2, valid1, valid2, t, sigma_px=self._sigma, max_reprojection_px=self._max_px
-            )
+            out = self._fit(m1, m2, valid1, valid2, t)
         output.SetFromVector(out)
 
 

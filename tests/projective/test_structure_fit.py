@@ -314,3 +314,34 @@ def test_joint_twists_generate_the_fitted_group():
     assert fit.rms_px < 1e-8
     T_G = S.G @ np.linalg.solve(H_PE, T @ H_PE) @ np.linalg.inv(S.G)
     np.testing.assert_allclose(S.rigid_motion(fit.H), T_G / T_G[3, 3], atol=1e-8)
+
+
+def test_the_bound_reconstructor_is_reconstruct_points(world):
+    # points_reconstructor (the reconstruction block's call) gives reconstruct_points' vector
+    # and its reference's: an outlier, a missing marker, read-only and strided pixels, and too
+    # few markers for a fit (every marker triangulated alone instead).
+    rng = np.random.default_rng(12)
+    S, H_PE = exact_model(world, rng)
+    q = world.q_home + rng.uniform(-0.3, 0.3, size=6)
+    m1, m2 = world.pixels(q, 0.3, rng)
+    m2[:, 3] += [25.0, -12.0]
+    v1, v2 = np.ones(8, bool), np.ones(8, bool)
+    v1[5] = False
+    m1[:, 5] = np.nan
+    f = S.points_reconstructor(sigma_px=0.3, max_reprojection_px=3.0)
+    ro = m2.copy()
+    ro.flags.writeable = False
+    strided = np.repeat(m1, 2, axis=1)[:, ::2]
+    few = v2.copy()
+    few[2:] = False
+    for a, b, va, vb in ((m1, m2, v1, v2), (strided, ro, v1, v2), (m1, m2, v1, few)):
+        out = f(a, b, va, vb, 0.25)
+        kw = dict(sigma_px=0.3, max_reprojection_px=3.0)
+        np.testing.assert_array_equal(out, S.reconstruct_points(a, b, va, vb, 0.25, **kw))
+        ref = S.reconstruct_points_reference(a, b, va, vb, 0.25, **kw)
+        np.testing.assert_array_equal(np.isnan(out), np.isnan(ref))
+        np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-12)
+        assert out[-1] == 0.25
+    valid = out[4 * 8 : 5 * 8] > 0.5
+    assert valid.sum() == 2 and not valid[2:].any()  # the few: triangulated, the rest invalid
+    assert not (f(m1, m2, v1, v2, 0.0)[4 * 8 : 5 * 8] > 0.5)[[3, 5]].any()  # outlier, missing
