@@ -4,6 +4,8 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydrake.common.value import AbstractValue
 
 from projservo_drake.identify import projective_model_for
@@ -11,6 +13,7 @@ from projservo_drake.observations import pack_observation, unpack_observation, u
 from projservo_drake.scenario import ControllerConfig, load_scenario
 from projservo_drake.status import ControllerStatus
 from projservo_drake.systems.controllers import ControllerSetup
+from projservo_drake.systems.controllers.base import limit_speed
 from projservo_drake.systems.controllers.direct import DirectThree, DirectTwo
 from projservo_drake.systems.generator import TrajectoryGenerator
 from projservo_drake.systems.reconstruction import reconstruct
@@ -202,3 +205,26 @@ def _updated(block, obs, goal, q):
     ctx.SetDiscreteState(block.EvalUniquePeriodicDiscreteUpdate(ctx))
     status = ControllerStatus(int(block.GetOutputPort("status").Eval(ctx)[0]))
     return block.GetOutputPort("joint_velocity_command").Eval(ctx), status
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    qdot=st.lists(
+        st.one_of(
+            st.floats(-50.0, 50.0),
+            st.sampled_from([0.0, np.nan, np.inf, -np.inf, 1e308, -1e308, 5e-324]),
+        ),
+        min_size=6,
+        max_size=6,
+    ),
+    limit_deg=st.sampled_from([0.0, 5.0, 90.0]),
+)
+def test_the_blocks_speed_limit_is_limit_speeds_result(bench, qdot, limit_deg):
+    # The block's limit_speed in floats gives the numpy function's result bit for bit (NaN,
+    # infinities and overflowing sums included: those take numpy's path).
+    s, _, _, setup, _ = bench
+    block = _block(DirectTwo, setup, s, joint_speed_limit_deg_s=limit_deg)
+    x = np.array(qdot)
+    got = block.limit_speed(x)
+    want = limit_speed(x, block._v_max)
+    np.testing.assert_array_equal(got, want)

@@ -148,10 +148,8 @@ class ControllerBlock(LeafSystem):
         self._N = setup.n_markers
         self.gains = _gains_for(type(self), self.law_name, config)
         self._v_max = _speed_limit(setup, config)
-        # The update's speed limit in floats (limit_speed's result), unless a subclass has its
-        # own limit_speed or a limit is not a positive float.
-        fast = type(self).limit_speed is ControllerBlock.limit_speed
-        fast = fast and self._v_max.shape == (n,) and bool(np.all(self._v_max > 0.0))
+        # The speed limit in floats (limit_speed's result) when every limit is a positive float.
+        fast = self._v_max.shape == (n,) and bool(np.all(self._v_max > 0.0))
         self._v_max_list = self._v_max.tolist() if fast else None
         size = observation_size(self._N)
         self._obs = self.DeclareVectorInputPort("observations", size)
@@ -203,7 +201,19 @@ class ControllerBlock(LeafSystem):
 
     # -- shared machinery -------------------------------------------------------------
     def limit_speed(self, qdot: np.ndarray) -> np.ndarray:
-        """Uniform scaling so that |qdot_j| <= v_max_j for all j."""
+        """Uniform scaling so that |qdot_j| <= v_max_j for all j (:func:`limit_speed`; a finite
+        float (n,) command in Python floats, the same result without numpy's cost per call)."""
+        v = self._v_max_list
+        if (
+            v is not None
+            and type(qdot) is np.ndarray
+            and qdot.dtype == np.float64
+            and qdot.ndim == 1
+        ):
+            x = qdot.tolist()
+            if len(x) == len(v) and math.isfinite(sum(x)):
+                ratio = max(map(truediv, map(abs, x), v))
+                return qdot / ratio if ratio > 1.0 else qdot
         return limit_speed(qdot, self._v_max)
 
     def _goal_observation(self, x):
@@ -247,12 +257,7 @@ class ControllerBlock(LeafSystem):
                 status = ControllerStatus.INTERNAL_ERROR
                 report_law_exception(self, context.get_time(), e)
         if status == ControllerStatus.OK:
-            if self._v_max_list is not None:  # limit_speed of a finite command, in floats
-                ratio = max(map(truediv, map(abs, qdot.tolist()), self._v_max_list))
-                qdot = qdot / ratio if ratio > 1.0 else qdot
-            else:
-                qdot = self.limit_speed(qdot)
-            y = qdot.tolist()
+            y = self.limit_speed(qdot).tolist()
             y += (float(status), (time.perf_counter() - t0) * 1e6, 0.0)
         else:
             latched = status != ControllerStatus.NO_OBSERVATION
