@@ -158,7 +158,8 @@ def _warm(stages) -> None:
     rows, e, _ = kinematics.stereo_image_rows(H_bar, ops, M, P1, P2, m1, m2, m1, m2, valid, valid)
     classical.pinv_solve(rows, e)
     finish.image_gap_px(P1, P2, M, M_goal, valid)
-    # The monitor's sample, with the arguments the loop passes: the projection read-only.
+    # The monitor's sample, with the arguments the loop passes (the projection read-only: the
+    # wrapper converts it to the kernels' one array type, _jit.c64).
     uv = np.stack((m1, m2))
     p_W, depth = X.copy(), np.full((2, 8), 3.0)
     for a in (p_W, uv, depth):
