@@ -48,10 +48,23 @@ class Job:
 
 def job_command(job: Job) -> list[str]:
     """The command line that runs ``job``."""
-    cmd = [sys.executable, "-m", "projservo_drake.cli", "run", str(job.scenario)]
+    cmd = module_command("projservo_drake.cli") + ["run", str(job.scenario)]
     for item in job.overrides:
         cmd += ["--set", item]
     return cmd + ["--out", str(job.out_dir)]
+
+
+def module_command(module: str) -> list[str]:
+    """``python -m module`` of this copy of the package: its root first on sys.path, before the
+    working directory that ``-m`` puts there, so that a run or worker started from a folder
+    holding another checkout runs the parent's code (the working directory stays importable,
+    after it)."""
+    root = str(Path(__file__).resolve().parent.parent)
+    code = (
+        f"import runpy, sys; sys.path.insert(0, {root!r}); "
+        f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)"
+    )
+    return [sys.executable, "-c", code]
 
 
 # Linux: the run dies with the thread that started it (prctl PR_SET_PDEATHSIG, kept
@@ -216,7 +229,7 @@ class Worker:
 
     def _start(self):
         self._proc = subprocess.Popen(
-            _dying_with_parent([sys.executable, "-m", "projservo_drake.worker"]),
+            _dying_with_parent(module_command("projservo_drake.worker")),
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,

@@ -12,11 +12,12 @@ import json
 import os
 import sys
 
-from projservo_drake.batch import Job, job_command
+from projservo_drake.batch import Job, job_command, module_command
 
 
 def _cli_args(job: Job) -> list[str]:
-    return job_command(job)[3:]  # after "python -m projservo_drake.cli"
+    # the arguments after the command that starts the CLI ("python -c ..." of module_command)
+    return job_command(job)[len(module_command("projservo_drake.cli")) :]
 
 
 def serve() -> int:

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+from projservo_drake.projective import _jit
 from tests.paths import REPO
 
 PROBE = """
@@ -71,3 +72,45 @@ def test_explicit_settings_never_start_a_background_compile(tmp_path):
     assert off["setting"] == "0" and not off["enabled"]
     assert not off["first"] and not off["second"]
     assert probe(tmp_path, jit="banana", cache=cold)["setting"] == "auto"
+
+
+def test_child_processes_run_this_copy_of_the_package_whatever_the_working_directory(tmp_path):
+    # A folder holding another "projservo_drake" (here one that cannot be imported) is the
+    # working directory: the warm-up's children, a sweep's workers and its one-run processes
+    # still import the parent's copy (python -c / -m would put the folder first on sys.path).
+    from projservo_drake import batch
+
+    decoy = tmp_path / "projservo_drake"
+    decoy.mkdir()
+    (decoy / "__init__.py").write_text("raise ImportError('the decoy copy was imported')\n")
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    probe = "import projservo_drake; print(projservo_drake.__file__)"
+    for cmd in (
+        _jit.child_command(probe),
+        batch.module_command("projservo_drake.cli") + ["--version"],
+    ):
+        r = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert "decoy" not in r.stdout + r.stderr
+    ours = subprocess.run(
+        _jit.child_command(probe), cwd=tmp_path, env=env, capture_output=True, text=True
+    ).stdout.strip()
+    assert ours == str(REPO / "projservo_drake" / "__init__.py")
+    # (and the plain form does pick the decoy: the test can tell the two apart)
+    r = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True)
+    assert r.returncode != 0
+
+
+def test_the_cache_stamp_belongs_to_one_copy_of_the_package(monkeypatch, tmp_path):
+    # numba keys its cache folder by the sources' path: the same sources elsewhere (another
+    # checkout) must not read this copy's stamp as theirs.
+    here = _jit._stamp_paths()
+    copies = []
+    for f in _jit._kernel_sources():
+        c = tmp_path / f.parent.name / f.name
+        c.parent.mkdir(exist_ok=True)
+        c.write_bytes(f.read_bytes())
+        copies.append(c)
+    monkeypatch.setattr(_jit, "_kernel_sources", lambda: copies)
+    assert [p.name for p in _jit._stamp_paths()] != [p.name for p in here]

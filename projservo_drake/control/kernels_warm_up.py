@@ -78,12 +78,11 @@ def _cached(name: str) -> bool:
 def _spawn(stage: str):
     """A subprocess that runs one stage of the warm-up (same interpreter, package, cache)."""
     import subprocess
-    import sys
 
     from projservo_drake.projective import _jit
 
     code = f"from projservo_drake.control.kernels_warm_up import _warm; _warm(({stage!r},))"
-    return subprocess.Popen([sys.executable, "-c", code], env=_jit._child_env())
+    return subprocess.Popen(_jit.child_command(code), env=_jit._child_env())
 
 
 def _warm(stages) -> None:

@@ -83,8 +83,8 @@ def _kernel_sources() -> list:
 def _stamp_paths() -> list:
     """Where the "every kernel is cached" stamp may be: beside numba's cache (NUMBA_CACHE_DIR, or
     ``__pycache__`` beside this file), then the user's cache folder (read-only installs). The
-    name holds a hash of the kernels' sources and the Python and numba versions, so an edit or
-    an upgrade makes it stale."""
+    name holds a hash of the kernels' sources, their paths and the Python and numba versions,
+    so an edit, another copy of the package or an upgrade makes it stale."""
     import hashlib
     import sys
     from pathlib import Path
@@ -97,6 +97,9 @@ def _stamp_paths() -> list:
     except Exception:  # noqa: BLE001  (no numba: no stamp can match)
         h.update(b"no numba")
     for f in _kernel_sources():
+        # numba's cache folder is keyed by the source's path too: a stamp of another copy of the
+        # package (the same sources elsewhere) says nothing about this one's kernels
+        h.update(str(f).encode())
         try:
             h.update(f.read_bytes())
         except OSError:
@@ -126,10 +129,19 @@ def mark_cache_ready() -> None:
 
 
 def _warm_up_command(processes: int = 1) -> list:
-    import sys
-
     code = f"from projservo_drake.control.kernels_warm_up import warm_up; warm_up({processes})"
-    return [sys.executable, "-c", code]
+    return child_command(code)
+
+
+def child_command(code: str) -> list:
+    """``python -c code`` that imports this copy of the package: its root first on sys.path,
+    before the working directory that ``-c`` puts there (another checkout in the working
+    directory would otherwise compile its own kernels, into another cache folder)."""
+    import sys
+    from pathlib import Path
+
+    root = str(Path(__file__).resolve().parents[2])
+    return [sys.executable, "-c", f"import sys; sys.path.insert(0, {root!r}); {code}"]
 
 
 def _child_env() -> dict:
