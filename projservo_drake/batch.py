@@ -59,12 +59,11 @@ def module_command(module: str) -> list[str]:
     working directory that ``-m`` puts there, so that a run or worker started from a folder
     holding another checkout runs the parent's code (the working directory stays importable,
     after it)."""
-    root = str(Path(__file__).resolve().parent.parent)
-    code = (
-        f"import runpy, sys; sys.path.insert(0, {root!r}); "
-        f"runpy.run_module({module!r}, run_name='__main__', alter_sys=True)"
+    from projservo_drake.projective._jit import child_command
+
+    return child_command(
+        f"import runpy; runpy.run_module({module!r}, run_name='__main__', alter_sys=True)"
     )
-    return [sys.executable, "-c", code]
 
 
 # Linux: the run dies with the thread that started it (prctl PR_SET_PDEATHSIG, kept

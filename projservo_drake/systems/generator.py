@@ -356,9 +356,7 @@ class TrajectoryGenerator(LeafSystem):
             y += p.hinge.q_hat.tolist()
             y += p.planar.q_hat.tolist()
             y += g.q_s.tolist()
-            # (np.clip(x, -1e9, 1e9) of each float; NaN stays NaN)
-            y += (min(max(th.tau0, -1e9), 1e9), min(max(th.theta0_minus, -1e9), 1e9),
-                  min(max(th.theta0_plus, -1e9), 1e9))  # fmt: skip
+            y += (_clip9(th.tau0), _clip9(th.theta0_minus), _clip9(th.theta0_plus))
         else:
             y = [float(g.status)] + [0.0] * (4 + 4 * n + 3)
         if g.reference is not None:
@@ -369,8 +367,7 @@ class TrajectoryGenerator(LeafSystem):
         y += (g.t_capture, g.compute_us)
         if g.guard is not None:
             f = g.guard.fused
-            y += (float(g.guard.branch), min(max(f.theta_s0, -1e9), 1e9),
-                  min(max(f.theta_s0_translated, -1e9), 1e9))  # fmt: skip
+            y += (float(g.guard.branch), _clip9(f.theta_s0), _clip9(f.theta_s0_translated))
         else:
             y += (-1.0, -1.0, -1.0)
         if g.finish is not None:
@@ -407,3 +404,8 @@ _ZEROS8 = (0.0,) * 8
 #: The guidance vector's fields in the order _guidance_vector builds them (GuidanceLayout's).
 _GUIDANCE_FIELDS = ("status", "errors", "q_t", "q_r", "q_p", "q_s", "thresholds", "e_ref",
                     "de_ref", "t_capture", "compute_us", "guard", "finish")  # fmt: skip
+
+
+def _clip9(x: float) -> float:
+    """np.clip(x, -1e9, 1e9) of one float (NaN stays NaN), without numpy's cost per call."""
+    return min(max(x, -1e9), 1e9)
