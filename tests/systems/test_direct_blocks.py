@@ -124,12 +124,18 @@ def test_nan_upstream_never_reaches_the_command(bench):
     assert status == ControllerStatus.NAN_INPUT and np.all(np.isfinite(cmd)) and not cmd.any()
 
 
-def test_joint_speed_limit_scales_the_whole_velocity(bench):
-    s, model, obs_at, setup, gen = bench
+def _large_motion(bench):
+    """(q0, obs, goal, guidance) of a task whose command exceeds 5 deg/s in some joint."""
+    s, model, obs_at, _, gen = bench
     q0 = np.radians(s.task.start_q_deg)
     goal = obs_at(q0 + np.radians([5, -5, 10, 40, -30, 60]))
     obs = obs_at(q0)
-    g = _guidance(gen, model, obs, goal, q0)
+    return q0, obs, goal, _guidance(gen, model, obs, goal, q0)
+
+
+def test_joint_speed_limit_scales_the_whole_velocity(bench):
+    s, setup = bench[0], bench[3]
+    q0, obs, goal, g = _large_motion(bench)
     _, free, _ = _step(_block(DirectTwo, setup, s), obs, goal, q0, g)
     _, slow, _ = _step(_block(DirectTwo, setup, s, joint_speed_limit_deg_s=5.0), obs, goal, q0, g)
     assert np.max(np.abs(free)) > np.radians(5.0)
@@ -139,11 +145,8 @@ def test_joint_speed_limit_scales_the_whole_velocity(bench):
 
 def test_a_blocks_own_limit_speed_replaces_the_uniform_limit(bench):
     # The base class limits an ok command in floats, unless a subclass defines limit_speed.
-    s, model, obs_at, setup, gen = bench
-    q0 = np.radians(s.task.start_q_deg)
-    goal = obs_at(q0 + np.radians([5, -5, 10, 40, -30, 60]))
-    obs = obs_at(q0)
-    g = _guidance(gen, model, obs, goal, q0)
+    s, setup = bench[0], bench[3]
+    q0, obs, goal, g = _large_motion(bench)
 
     class HalfSpeed(DirectTwo):
         def limit_speed(self, qdot):
@@ -153,7 +156,7 @@ def test_a_blocks_own_limit_speed_replaces_the_uniform_limit(bench):
     _, cmd, _ = _step(block, obs, goal, q0, g)
     _, half, status = _step(_block(HalfSpeed, setup, s), obs, goal, q0, g)
     assert status == ControllerStatus.OK
-    # (the uniform limit is inactive on this small motion: the command is the law's own)
+    # the command is the law's, limited by the block's own limit_speed
     np.testing.assert_array_equal(cmd, block.limit_speed(block.law(g)))
     np.testing.assert_allclose(half, 0.5 * block.law(g), rtol=1e-15)
 
