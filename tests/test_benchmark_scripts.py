@@ -93,12 +93,12 @@ def _numbers(value):
     return [value]
 
 
-@pytest.mark.parametrize("script", sorted(KEYS))
-def test_benchmark_runs_in_smoke_mode(script, tmp_path):
+def _run_smoke(script: str, tmp_path, *flags):
+    """The benchmark script run with ``--smoke --json`` (and flags) in tmp_path; its result."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
     r = subprocess.run(
-        [sys.executable, str(BENCHMARKS / script), "--smoke", "--json"],
+        [sys.executable, str(BENCHMARKS / script), "--smoke", "--json", *flags],
         cwd=tmp_path,
         env=env,
         capture_output=True,
@@ -106,6 +106,12 @@ def test_benchmark_runs_in_smoke_mode(script, tmp_path):
         timeout=600,
     )
     assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+@pytest.mark.parametrize("script", sorted(KEYS))
+def test_benchmark_runs_in_smoke_mode(script, tmp_path):
+    r = _run_smoke(script, tmp_path)
     lines = r.stdout.strip().splitlines()
     assert len(lines) >= 3, r.stdout  # the table, then the JSON line
     result = json.loads(lines[-1])
@@ -121,17 +127,7 @@ def test_loop_cost_profile_names_the_blocks(tmp_path):
     """loop_cost.py --profile adds the kinematic loop's microseconds a frame by system and
     callback: the loop's Python blocks are there, and with Drake's rest they add up to the
     profiled run's wall time (no callback counted twice)."""
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
-    r = subprocess.run(
-        [sys.executable, str(BENCHMARKS / "loop_cost.py"), "--smoke", "--json", "--profile"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert r.returncode == 0, r.stderr[-3000:]
+    r = _run_smoke("loop_cost.py", tmp_path, "--profile")
     result = json.loads(r.stdout.strip().splitlines()[-1])
     assert set(result) == KEYS["loop_cost.py"] | {"profile_us_per_frame_kinematic"}
     profile = result["profile_us_per_frame_kinematic"]
