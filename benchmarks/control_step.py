@@ -106,11 +106,11 @@ def _python_calls(f) -> int:
 
 def _first_use() -> dict:
     """compile_s (empty numba cache), cache_load_s (that cache, a new process), import_s."""
-    env = dict(
-        os.environ,
-        PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
-    )
-    env["PROJSERVO_JIT"] = "1"  # compile in the timed process (auto would fall back)
+    from projservo_drake.projective import _jit
+
+    # The environment of the package's own compiling children: this copy first on PYTHONPATH,
+    # PROJSERVO_JIT=1 (compile in the timed process: auto would fall back), no highlighting.
+    env = _jit._child_env()
     runs = []
     # Cold then warm in one process, then cold with the partition's kernel compiled by a second
     # process alongside (control.kernels_warm_up.warm_up(processes=2)).

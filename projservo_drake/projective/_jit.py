@@ -52,7 +52,49 @@ def kernel(**options):
     """``numba.njit(cache=True, **options)``: the decorator of every kernel."""
     import numba
 
+    fast_flag_equality()
     return numba.njit(cache=True, **options)
+
+
+def fast_flag_equality() -> bool:
+    """An exact shortcut in front of the equality of numba's compile flags (once a process).
+
+    numba hashes its flags (``numba.core.targetconfig.TargetConfig``) by their option names
+    only, so every hit in its caches of typing templates, keyed by the flags, compares the
+    flags, and numba's ``__eq__`` builds both full dicts of every option through their
+    properties: about a tenth of a cold compile of the kernels (issue 18, measured). Two flags
+    of one class differ only in the options set on one of them (the others hold the class's
+    defaults in both), so this compares those alone, with the identity test a dict comparison
+    makes; flags of different classes, or of a class with its own ``values``, go to numba's
+    ``__eq__``. The result is numba's in every case (tests/projective/test_jit_flags.py), for
+    the flags of every numba user of the process. Returns whether the shortcut is in place
+    (False if numba's class has not the expected form: then nothing is changed)."""
+    from numba.core import targetconfig
+
+    cls = targetconfig.TargetConfig
+    if getattr(cls.__eq__, "_projservo_shortcut", False):
+        return True
+    numba_eq, numba_values = cls.__eq__, cls.values
+    if "_values" not in getattr(cls, "__slots__", ()) or not callable(numba_values):
+        return False
+
+    def __eq__(self, other):
+        if self is other:
+            return True
+        kind = type(self)
+        if kind is type(other) and kind.values is numba_values:
+            mine, theirs = self._values, other._values
+            for name in mine.keys() | theirs.keys():
+                a, b = getattr(self, name), getattr(other, name)
+                if a is not b and not a == b:
+                    return False
+            return True
+        return numba_eq(self, other)
+
+    __eq__._projservo_shortcut = True
+    __eq__.numba_eq = numba_eq
+    cls.__eq__ = __eq__
+    return True
 
 
 def c64(x) -> np.ndarray:
@@ -146,12 +188,17 @@ def child_command(code: str) -> list:
 
 def _child_env() -> dict:
     """This process's environment for a child that compiles kernels: this package first on
-    PYTHONPATH, ``PROJSERVO_JIT=1``."""
+    PYTHONPATH, ``PROJSERVO_JIT=1``, and numba's error messages not highlighted (when colorama
+    is installed numba marks up the message of every typing template it tries, each through
+    colorama's wrapping of stdout and stderr: about 2 % of a cold compile, for text nobody
+    reads)."""
     from pathlib import Path
 
     root = str(Path(__file__).resolve().parents[2])
     path = os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))
-    return dict(os.environ, PYTHONPATH=path, PROJSERVO_JIT="1")
+    env = dict(os.environ, PYTHONPATH=path, PROJSERVO_JIT="1")
+    env.setdefault("NUMBA_DISABLE_ERROR_MESSAGE_HIGHLIGHTING", "1")
+    return env
 
 
 def _lock_path() -> str:
