@@ -62,13 +62,14 @@ def fast_flag_equality() -> bool:
     numba hashes its flags (``numba.core.targetconfig.TargetConfig``) by their option names
     only, so every hit in its caches of typing templates, keyed by the flags, compares the
     flags, and numba's ``__eq__`` builds both full dicts of every option through their
-    properties: about a tenth of a cold compile of the kernels (issue 18, measured). Two flags
-    of one class differ only in the options set on one of them (the others hold the class's
-    defaults in both), so this compares those alone, with the identity test a dict comparison
-    makes; flags of different classes, or of a class with its own ``values``, go to numba's
-    ``__eq__``. The result is numba's in every case (tests/projective/test_jit_flags.py), for
-    the flags of every numba user of the process. Returns whether the shortcut is in place
-    (False if numba's class has not the expected form: then nothing is changed)."""
+    properties: about a tenth of a cold compile of the kernels (issue 18, measured). An option
+    not set on a flag holds its class's default (numba's generated getter), so two flags of one
+    plain class differ only in the options set on one of them: this compares those alone, with
+    the identity test a dict comparison makes. Flags of different classes, or of a class whose
+    options or ``values`` are its own, go to numba's ``__eq__``. The result is numba's in every
+    case (tests/projective/test_jit_flags.py), for the flags of every numba user of the
+    process. Returns whether the shortcut is in place (False, and nothing changed, if numba's
+    class has not the expected form)."""
     from numba.core import targetconfig
 
     cls = targetconfig.TargetConfig
@@ -77,18 +78,42 @@ def fast_flag_equality() -> bool:
     numba_eq, numba_values = cls.__eq__, cls.values
     if "_values" not in getattr(cls, "__slots__", ()) or not callable(numba_values):
         return False
+    plain = {}  # class -> {option name: default} when its getters are numba's, else None
+
+    def defaults(kind):
+        d = plain.get(kind, False)
+        if d is False:
+            d = {}
+            for name, option in kind.options.items():
+                getter = getattr(getattr(kind, name, None), "fget", None)
+                if not getattr(getter, "__qualname__", "").endswith("make_prop.<locals>.getter"):
+                    d = None
+                    break
+                d[name] = option.default
+            if kind.values is not numba_values:
+                d = None
+            plain[kind] = d
+        return d
+
+    missing = object()
 
     def __eq__(self, other):
         if self is other:
             return True
         kind = type(self)
-        if kind is type(other) and kind.values is numba_values:
-            mine, theirs = self._values, other._values
-            for name in mine.keys() | theirs.keys():
-                a, b = getattr(self, name), getattr(other, name)
-                if a is not b and not a == b:
-                    return False
-            return True
+        if kind is type(other):
+            d = defaults(kind)
+            if d is not None:
+                mine, theirs = self._values, other._values
+                if mine == theirs:
+                    return True
+                for name in mine.keys() | theirs.keys():
+                    a, b = mine.get(name, missing), theirs.get(name, missing)
+                    a = d[name] if a is missing else a
+                    b = d[name] if b is missing else b
+                    if a is not b and not a == b:
+                        return False
+                return True
         return numba_eq(self, other)
 
     __eq__._projservo_shortcut = True

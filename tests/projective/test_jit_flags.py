@@ -80,3 +80,14 @@ def test_other_classes_go_to_numbas_comparison():
     b.nrt = True
     assert (a == b) == _NUMBA_EQ(a, b) is True
     assert Flags().__eq__(object()) is NotImplemented
+
+
+def test_a_class_with_a_getter_of_its_own_goes_to_numbas_comparison():
+    class Always(Flags):
+        @property
+        def nrt(self):  # not numba's getter: the value is not what _values holds
+            return True
+
+    a, b = Always(), Always()
+    a._values["nrt"] = False  # set behind the property's back: only numba's __eq__ sees True
+    assert (a == b) is _NUMBA_EQ(a, b) is True
