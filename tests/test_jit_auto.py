@@ -16,7 +16,7 @@ import json, sys
 from projservo_drake.projective import _jit
 out = {"setting": _jit.SETTING, "enabled": _jit.ENABLED, "ready": _jit.cache_ready()}
 if len(sys.argv) > 1:  # start the background compile twice, with a harmless command
-    _jit._warm_up_command = lambda: [sys.executable, "-c", "pass"]
+    _jit._warm_up_command = lambda processes=1: [sys.executable, "-c", "pass"]
     first = _jit.compile_in_background()
     second = _jit.compile_in_background()
     out["first"] = first is not None

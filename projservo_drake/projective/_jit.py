@@ -12,7 +12,7 @@
   (:func:`cache_ready`); otherwise this process runs the reference, and
   :func:`compile_in_background` (started by ``run_scenario`` and the ``projservo`` command)
   fills the cache in a detached process, so that a first run on a fresh machine is not held up
-  by compilation (about 35 s for all kernels) and the runs after it are fast.
+  by compilation (about 30 s of one core for all kernels) and the runs after it are fast.
 
 Both paths give the same results to rounding and the same statuses
 (tests/projective/test_kernels.py, tests/control/test_kernels.py).
@@ -238,7 +238,9 @@ def _lock_path() -> str:
 def compile_in_background():
     """Start one detached process that compiles every kernel into numba's cache, unless the
     setting is not ``auto``, the kernels are in use already, or another such process started
-    in the last 10 minutes (a lock file). Returns the Popen, or None."""
+    in the last 10 minutes (a lock file). On a machine with two cores or more it compiles the
+    partition's kernel in a second process alongside (``warm_up(processes=2)``: about half the
+    wall time). Returns the Popen, or None."""
     import subprocess
     import time
 
@@ -254,7 +256,7 @@ def compile_in_background():
         with open(lock, "w") as f:
             f.write(str(os.getpid()))
         return subprocess.Popen(
-            _warm_up_command(),
+            _warm_up_command(processes=2 if (os.cpu_count() or 1) >= 2 else 1),
             env=_child_env(),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
