@@ -62,7 +62,7 @@ def fast_flag_equality() -> bool:
     numba hashes its flags (``numba.core.targetconfig.TargetConfig``) by their option names
     only, so every hit in its caches of typing templates, keyed by the flags, compares the
     flags, and numba's ``__eq__`` builds both full dicts of every option through their
-    properties: about a tenth of a cold compile of the kernels (issue 18, measured). An option
+    properties: 2-8 % of a cold compile of the kernels in paired runs (issue 18). An option
     not set on a flag holds its class's default (numba's generated getter), so two flags of one
     plain class differ only in the options set on one of them: this compares those alone, with
     the identity test a dict comparison makes. Flags of different classes, or of a class whose
