@@ -85,7 +85,44 @@ def _child_env(extra=None) -> dict:
     env = {**os.environ, **(extra or {})}
     env["DRAKE_ALLOW_NETWORK"] = "meshcat"
     env.pop("PROJSERVO_DEBUG", None)  # one-line errors, parsed below
+    path = parent_import_path(env.get("PYTHONPATH", ""))
+    if path:
+        env["PYTHONPATH"] = path
     return env
+
+
+def parent_import_path(pythonpath: str = "") -> str:
+    """``pythonpath`` followed by the folders this process imports from that a child would not
+    (the script's folder, ``sys.path.insert`` of the user's code, the working directory of an
+    interactive session): so that a law, sensor or diagram module the parent imported resolves
+    in every run and worker process a sweep starts. The interpreter's own folders (standard
+    library, site-packages, its scripts) are left to the child's own start-up."""
+    import site
+    import sysconfig
+
+    own = {os.path.realpath(p) for p in sysconfig.get_paths().values() if p}
+    own.add(os.path.realpath(os.path.dirname(sys.executable)))
+    try:
+        own.update(os.path.realpath(p) for p in site.getsitepackages())
+        own.add(os.path.realpath(site.getusersitepackages()))
+    except AttributeError:  # a virtualenv's old site module
+        pass
+    for prefix in {sys.prefix, sys.base_prefix, sys.exec_prefix}:
+        own.add(os.path.realpath(os.path.join(prefix, "lib")))
+
+    def inside_own(p):
+        return any(p == o or p.startswith(o.rstrip(os.sep) + os.sep) for o in own)
+
+    entries = [p for p in pythonpath.split(os.pathsep) if p]
+    seen = {os.path.realpath(p) for p in entries}
+    for p in sys.path:
+        p = os.path.abspath(p or os.getcwd())
+        real = os.path.realpath(p)
+        if real in seen or not os.path.exists(p) or inside_own(real):
+            continue
+        seen.add(real)
+        entries.append(p)
+    return os.pathsep.join(entries)
 
 
 def _last_line(text: str) -> str:

@@ -238,9 +238,17 @@ def _import(target: str, name: str, field_name: str) -> type:
         obj = importlib.import_module(module_name)
     except Exception as e:  # ImportError, SyntaxError, or anything the module raises
         msg = str(e).splitlines()[0] if str(e) else ""
+        hint = ""
+        if isinstance(e, ModuleNotFoundError) and e.name == module_name.partition(".")[0]:
+            # the projservo command does not search the working directory (Python's -m and
+            # -c do): say where the module must be
+            hint = (
+                " (the module's folder must be on sys.path: e.g. PYTHONPATH=. when it is in "
+                "the working directory)"
+            )
         raise ScenarioError(
             f"{field_name}: cannot import the module of controller '{name}' ({target}): "
-            f"{type(e).__name__}: {msg}"
+            f"{type(e).__name__}: {msg}{hint}"
         ) from None
     for part in attr.split("."):
         if not hasattr(obj, part):
@@ -270,6 +278,7 @@ def load_class(name, *, field_name: str = "controller.name") -> type:
             "(subclass projservo_drake.ControllerBlock)"
         )
     constructor_style(cls, name, field_name=field_name)
+    _check_implements_a_law(cls, name, field_name)
     gains = getattr(cls, "default_gains", {})
     if not isinstance(gains, dict) or not all(
         isinstance(k, str) and _finite(v) for k, v in gains.items()
@@ -278,6 +287,26 @@ def load_class(name, *, field_name: str = "controller.name") -> type:
             f"{field_name}: controller '{name}': default_gains must map names to finite numbers"
         )
     return cls
+
+
+def _check_implements_a_law(cls: type, name: str, field_name: str) -> None:
+    """A ControllerBlock subclass must define ``compute`` (or one of the block's lower hooks,
+    ``compute_in``, ``compute_step``): the base's raises NotImplementedError, which would stop
+    the arm at the first frame of every run."""
+    mro = cls.__mro__
+    base = next(
+        (i for i, k in enumerate(mro)
+         if k.__name__ == "ControllerBlock" and k.__module__.startswith("projservo_drake.")),
+        None,
+    )  # fmt: skip
+    if base is None:
+        return
+    hooks = ("compute", "compute_in", "compute_step", "_update")
+    if not any(h in k.__dict__ for k in mro[:base] for h in hooks):
+        raise ScenarioError(
+            f"{field_name}: controller '{name}' ({target_of(cls)}) does not implement "
+            "compute(obs, goal, q) (a ControllerBlock subclass returns the joint velocity there)"
+        )
 
 
 def _is_drake_system(cls: type) -> bool:

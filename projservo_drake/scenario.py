@@ -539,6 +539,11 @@ def load_scenario(path=None, *, text: str | None = None, overrides=()) -> Scenar
             )
     if not isinstance(tree, dict):
         raise ScenarioError(f"scenario: the top level must be a mapping, got {_describe(tree)}")
+    if isinstance(overrides, (str, bytes, dict)) or not hasattr(overrides, "__iter__"):
+        raise ScenarioError(
+            "overrides: expected a list of 'dotted.key=value' strings, got "
+            f"{type(overrides).__name__} {overrides!r:.60}"
+        )
     for item in overrides:
         key, parsed = _parse_override(item)
         _set_dotted(tree, key, parsed)
@@ -591,8 +596,8 @@ def _in(x, lo, hi) -> bool:
     return _finite(x) and lo <= x <= hi
 
 
-def _vector(v, n: int) -> bool:
-    return len(v) == n and all(map(_finite, v))
+def _vector(v, n: int, bound: float = math.inf) -> bool:
+    return len(v) == n and all(_finite(x) and abs(x) <= bound for x in v)
 
 
 #: Upper bounds that keep a scenario's cost and memory finite (documented in the README).
@@ -605,6 +610,11 @@ MAX_NOISE_PX = 100.0
 MAX_TRIAL_ANGLES = 20
 MAX_SEED = 2**63 - 1
 MAX_MOVE_S = 60.0
+MAX_POSITION_M = 1e4  # |coordinate| of a point or translation (squares stay far from overflow)
+MAX_AXIS = 1e6  # |component| of a direction (normalized by its squared norm downstream)
+
+
+_POINT = f"needs 3 finite numbers (m), |x| <= {MAX_POSITION_M:g}"
 
 
 def _check_seed(seed, name: str) -> None:
@@ -630,8 +640,8 @@ def validate(s: Scenario) -> None:
     for name in ("arm_base", "arm_flange", "tool_body"):
         _check(bool(getattr(s.models, name).strip()), f"models.{name}", "must not be empty")
     r = s.rig
-    _check(_vector(r.position, 3), "rig.position", "needs 3 finite numbers (m)")
-    _check(_vector(r.look_at, 3), "rig.look_at", "needs 3 finite numbers (m)")
+    _check(_vector(r.position, 3, MAX_POSITION_M), "rig.position", _POINT)
+    _check(_vector(r.look_at, 3, MAX_POSITION_M), "rig.look_at", _POINT)
     _check(_in(r.baseline, 1e-3, 100.0), "rig.baseline", "must be in [0.001, 100] m")
     _check(_in(r.focal_px, 1.0, 1e6), "rig.focal_px", "must be in [1, 1e6] px")
     for name in ("width", "height"):
@@ -667,11 +677,15 @@ def validate(s: Scenario) -> None:
     _check(all(map(_finite, t.start_q_deg)), "task.start_q_deg", "must be finite")
     g = t.goal
     _check(_in(g.angle_deg, -360.0, 360.0), "task.goal.angle_deg", "must be in [-360, 360] deg")
-    _check(_vector(g.axis, 3), "task.goal.axis", "needs 3 finite numbers")
+    _check(
+        _vector(g.axis, 3, MAX_AXIS),
+        "task.goal.axis",
+        f"needs 3 finite numbers, |x| <= {MAX_AXIS:g}",
+    )
     _check(
         abs(g.angle_deg) < 1e-12 or math.hypot(*g.axis) > 1e-9, "task.goal.axis", "must be nonzero"
     )
-    _check(_vector(g.translation, 3), "task.goal.translation", "needs 3 finite numbers (m)")
+    _check(_vector(g.translation, 3, MAX_POSITION_M), "task.goal.translation", _POINT)
     _check(g.frame in ("rig", "world"), "task.goal.frame", "must be 'rig' or 'world'")
     _check(1 <= g.frames <= 1000, "task.goal.frames", "must be in [1, 1000]")
     i = s.identification
@@ -776,14 +790,14 @@ def validate(s: Scenario) -> None:
     _check_seed(fa.seed, "faults.seed")
     _check(fa.bump_camera in (1, 2), "faults.bump_camera", "must be 1 or 2")
     _check(
-        _vector(fa.bump_translation_m, 3),
+        _vector(fa.bump_translation_m, 3, MAX_POSITION_M),
         "faults.bump_translation_m",
-        "needs 3 finite numbers (m)",
+        _POINT,
     )
     _check(
-        _vector(fa.bump_rotation_deg, 3),
+        _vector(fa.bump_rotation_deg, 3, 360.0),
         "faults.bump_rotation_deg",
-        "needs 3 finite numbers (deg)",
+        "needs 3 finite angles in [-360, 360] deg",
     )
     _check(_in(fa.joint_lag_s, 0.0, 10.0), "faults.joint_lag_s", "must be in [0, 10] s")
     _check(

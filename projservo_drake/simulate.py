@@ -24,7 +24,7 @@ from projservo_drake.analysis.metrics import (
     guarded_frames,
     handover_metrics,
 )
-from projservo_drake.errors import UserError
+from projservo_drake.errors import ScenarioError, UserError
 from projservo_drake.logs import LogSchema, RunLog, atomic_write_bytes, save_log
 from projservo_drake.scenario import Scenario, dump_scenario, validate
 
@@ -141,6 +141,14 @@ def run_scenario(
     model_source = "given" if projective_model is not None else None
     try:
         validate(scenario)  # a Scenario changed in Python (dataclasses.replace) is checked again
+        if projective_model is not None:
+            from projservo_drake.projective.identification import ProjectiveArmModel
+
+            if not isinstance(projective_model, ProjectiveArmModel):
+                raise ScenarioError(
+                    "projective_model: expected a ProjectiveArmModel (identify.identify, "
+                    f"ProjectiveArmModel.load), got {type(projective_model).__name__}"
+                )
         cls = _law_class(scenario, controller)
         if projective_model is None and getattr(cls, "needs_projective_model", False):
             projective_model, model_source = projective_model_for(scenario, progress=progress)

@@ -135,3 +135,30 @@ def test_a_failed_row_keeps_what_the_run_measured_before_failing(tmp_path):
     measured.update(status="interrupted")
     (out / "metrics.json").write_text(json.dumps(measured))
     assert _row(job, 143, "projservo: terminated")["status"] == "interrupted"
+
+
+def test_children_import_from_the_folders_the_parent_imports_from(tmp_path, monkeypatch):
+    # A user's script that put its own folder on sys.path (sys.path.insert) before it started a
+    # sweep: the runs and workers the sweep starts must import the user's modules as it does.
+    import subprocess
+
+    from projservo_drake import batch
+
+    user = tmp_path / "user code"  # a space in the path, too
+    user.mkdir()
+    (user / "probe_user_module_7f3.py").write_text("print('user module imported')\n")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.syspath_prepend(str(user))
+    monkeypatch.delenv("PYTHONPATH", raising=False)
+    cmd = batch.module_command("probe_user_module_7f3")
+    r = subprocess.run(cmd, env=batch._child_env(), cwd=elsewhere, capture_output=True, text=True)
+    assert r.returncode == 0 and "user module imported" in r.stdout, r.stderr
+    # (without the parent's folders the child cannot: the test can tell the two apart)
+    plain = subprocess.run(cmd, env=dict(os.environ), cwd=elsewhere, capture_output=True, text=True)
+    assert plain.returncode != 0 and "No module named probe_user_module_7f3" in plain.stderr
+    # the interpreter's own folders are not copied: the child's start-up puts them in order
+    path = batch.parent_import_path("").split(os.pathsep)
+    assert str(user) in path
+    assert not any("site-packages" in p for p in path), path
+    assert os.path.dirname(os.__file__) not in path

@@ -82,6 +82,13 @@ BROKEN = {
     ),
     # not a System at all
     "not_a_system": ("class Law:\n    pass\n", "not a Drake System"),
+    # a block without its law (the base's compute raises at the first frame)
+    "no_compute": (
+        "import projservo_drake as ps\n"
+        "class Law(ps.ControllerBlock):\n"
+        "    default_gains = {'lambda': 0.5}\n",
+        "does not implement compute",
+    ),
 }
 
 
@@ -351,6 +358,14 @@ class Raises(ps.ControllerBlock):
         return super().compute_step(context, discrete_state, obs, goal, q)
 
 
+class Exits(Raises):
+    # A law that ends the process (sys.exit): the run must still stop the arm and keep its log.
+    def compute(self, obs, goal, q):
+        if self.t > 1.0:
+            raise SystemExit(3)
+        return np.zeros(6)
+
+
 class LeafRaises(LeafSystem):
     # A plain System whose command output raises once the first frame is in.
     def __init__(self, *, setup, config):
@@ -364,7 +379,7 @@ class LeafRaises(LeafSystem):
 """
 
 
-@pytest.mark.parametrize("law", ["raises:Raises", "raises:LeafRaises"])
+@pytest.mark.parametrize("law", ["raises:Raises", "raises:Exits", "raises:LeafRaises"])
 def test_an_exception_in_a_law_stops_the_arm_and_keeps_the_results(law, plugin_dir):
     (plugin_dir / "raises.py").write_text(RAISES)
     out = plugin_dir / ("run_" + law.replace(":", "_"))
@@ -377,7 +392,8 @@ def test_an_exception_in_a_law_stops_the_arm_and_keeps_the_results(law, plugin_d
     assert metrics["nan_commands"] == 0 and (out / "log.npz").is_file()
     lines = [line for line in proc.stderr.splitlines() if "raised" in line]
     assert len(lines) == 1 and "the arm is stopped" in lines[0], proc.stderr
-    assert ("KeyError" if law.endswith(":Raises") else "RuntimeError") in lines[0]
+    raised = {"Raises": "KeyError", "Exits": "SystemExit", "LeafRaises": "RuntimeError"}
+    assert raised[law.partition(":")[2]] in lines[0]
     assert "Traceback" not in proc.stderr
 
 

@@ -139,3 +139,19 @@ def test_float_literal_edges(item, says):
     with pytest.raises(ScenarioError) as e:
         load_scenario(ROLL180, overrides=[item])
     assert str(e.value).startswith(says), str(e.value)
+
+
+@pytest.mark.parametrize("overrides", ["sensor.rate_hz=10", None, 5, {"duration_s": 1}])
+def test_overrides_that_are_not_a_list_of_strings_name_overrides(overrides):
+    with pytest.raises(ScenarioError, match=r"^overrides: expected a list"):
+        load_scenario(ROLL180, overrides=overrides)
+    assert load_scenario(ROLL180, overrides=iter(["duration_s=1"])).duration_s == 1.0
+
+
+def test_a_projective_model_of_the_wrong_type_names_projective_model(tmp_path):
+    from projservo_drake.simulate import run_scenario
+
+    s = load_scenario(ROLL180, overrides=["duration_s=1", "arm_interface.kind=kinematic"])
+    with pytest.raises(ScenarioError, match=r"^projective_model: expected a ProjectiveArmModel"):
+        run_scenario(s, projective_model="model.npz", out_dir=tmp_path / "out")
+    assert json.loads((tmp_path / "out" / "metrics.json").read_text())["status"] == "error"

@@ -137,6 +137,27 @@ CASES = [
         2,
         "task.goal.translation",
     ),
+    # finite but huge: their squares overflow (Drake's axis normalization, numpy's norms)
+    Case(
+        "set_huge_axis",
+        ("run", "{roll}", "--set", "task.goal.axis=[1e200, 0, 0]", *OUT),
+        2,
+        "task.goal.axis",
+        "1e+06",
+    ),
+    Case(
+        "set_huge_rig_position",
+        ("run", "{roll}", "--set", "rig.position=[1e300, 0, 0]", *OUT),
+        2,
+        "rig.position",
+        "10000",
+    ),
+    Case(
+        "set_huge_goal_translation",
+        ("run", "{roll}", "--set", "task.goal.translation=[0, 1e154, 0]", *OUT),
+        2,
+        "task.goal.translation",
+    ),
     Case("controller_empty", ("run", "{roll}", "--controller", "", *OUT), 2, "--controller"),
     Case(
         "duration_twice",

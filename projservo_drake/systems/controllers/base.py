@@ -253,7 +253,8 @@ class ControllerBlock(LeafSystem):
                     status = ControllerStatus.NAN_INPUT
             except ControlFault as fault:
                 status = fault.status
-            except Exception as e:  # noqa: BLE001  (a law's bug stops the arm, it never crashes)
+            # (SystemExit too: a law that calls sys.exit() must not end the run without its log)
+            except (Exception, SystemExit) as e:  # noqa: BLE001  (a law's bug stops the arm)
                 status = ControllerStatus.INTERNAL_ERROR
                 report_law_exception(self, context.get_time(), e)
         if status == ControllerStatus.OK:
@@ -386,7 +387,8 @@ class CommandGuard(LeafSystem):
                     qdot, status = np.zeros(n), ControllerStatus.NAN_INPUT
             except ControlFault as fault:
                 status = fault.status
-            except Exception as e:  # noqa: BLE001  (a law's bug stops the arm, it never crashes)
+            # (SystemExit too: a law that calls sys.exit() must not end the run without its log)
+            except (Exception, SystemExit) as e:  # noqa: BLE001  (a law's bug stops the arm)
                 status = ControllerStatus.INTERNAL_ERROR
                 report_law_exception(self, context.get_time(), e)
         step_us = (time.perf_counter() - t0) * 1e6
@@ -524,7 +526,7 @@ def make_controller(name_or_class, *, setup: ControllerSetup, config, name: str 
             block = cls()
     except ScenarioError:
         raise
-    except Exception as e:
+    except (Exception, SystemExit) as e:
         msg = str(e).splitlines()[0] if str(e) else ""
         raise ScenarioError(
             f"controller.name: controller '{label}' failed to construct: {type(e).__name__}: {msg}"
