@@ -277,6 +277,38 @@ def projective_model_for(scenario: Scenario, *, progress: bool = False):
     shape, NaN, not a model at all) is a cache miss: the model is identified again and
     the entry replaced (atomically), with one warning line on stderr.
     """
+    model, source = _projective_model(scenario, progress)
+    warn_if_poor(model)
+    return model, source
+
+
+#: A model whose reprojection RMS exceeds POOR_FIT_RATIO x its noise estimate + POOR_FIT_PX
+#: did not see the trial motions it planned (an arm that did not track them, a rig moved
+#: during identification): good models have an RMS close to the noise (0.5 px: 0.47-0.50).
+POOR_FIT_RATIO = 5.0
+POOR_FIT_PX = 1.0
+
+
+def warn_if_poor(model) -> bool:
+    """One warning line on stderr when the model's reprojection RMS is far above its noise
+    estimate (the projective laws' prediction gate may then reject every marker: the run stops
+    ``markers_missing``). Returns whether it warned."""
+    s = getattr(model, "summary", None) or {}
+    rms, noise = s.get("rms_px"), s.get("noise_estimate_px")
+    if rms is None or noise is None or not (rms == rms and noise == noise):
+        return False
+    if rms <= POOR_FIT_RATIO * noise + POOR_FIT_PX:
+        return False
+    _warn(
+        f"identification: the projective model's reprojection RMS is {rms:.3g} px against a "
+        f"noise of {noise:.3g} px: the trial motions were not observed as planned (check "
+        "arm_interface's gains, plant_step_s, faults); the projective laws may reject every "
+        "marker"
+    )
+    return True
+
+
+def _projective_model(scenario: Scenario, progress: bool):
     i = scenario.identification
     if i.model:
         try:

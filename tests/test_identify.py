@@ -183,3 +183,25 @@ def test_reconstruction_rejects_an_outlier_detection(noiseless):
     np.testing.assert_array_equal(valid, np.arange(8) != 3)
     _, valid_all, _ = unpack_points(reconstruct(model.stereo, obs, np.inf), 8)
     assert valid_all.all()
+
+
+def test_a_model_far_above_its_noise_is_reported_on_stderr(capsys):
+    # (a probe's case: stiff tracking gains on a coarse plant step, the arm never reached its
+    # trial poses: RMS 26.2 px against 0.46 px of noise, and every run stopped markers_missing)
+    from types import SimpleNamespace
+
+    from projservo_drake.identify import warn_if_poor
+
+    poor = SimpleNamespace(summary={"rms_px": 26.2, "noise_estimate_px": 0.461})
+    assert warn_if_poor(poor)
+    line = capsys.readouterr().err.strip()
+    assert line.startswith("projservo: warning: identification: ") and "26.2 px" in line
+    assert len(line.splitlines()) == 1
+    # models of this repository's scenarios: RMS close to the noise, or a few times it with the
+    # rendered sensor's detection bias; no model summary at all (an old file): no warning
+    for rms, noise in ((0.49, 0.5), (1.58, 0.5), (1.96, 2.01), (0.6, 0.0)):
+        assert not warn_if_poor(
+            SimpleNamespace(summary={"rms_px": rms, "noise_estimate_px": noise})
+        )
+    assert not warn_if_poor(SimpleNamespace(summary={}))
+    assert capsys.readouterr().err == ""
