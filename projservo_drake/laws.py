@@ -369,7 +369,9 @@ def validate_controller(name, gains_by_law) -> None:
     """Checks a scenario's law name and its ``controller.gains`` (names and values).
 
     gains_by_law: ``{law: {gain: value}}``. A law in it that is not the one
-    that runs is checked too (its gains are kept for ``--controller`` switches).
+    that runs is checked too (its gains are kept for ``--controller`` switches), but the
+    gains of a plugin whose module is not installed here are checked for their values only
+    (a scenario that carries them still runs the other laws).
     """
     if name not in BUILTIN:
         load_class(name)
@@ -381,11 +383,14 @@ def validate_controller(name, gains_by_law) -> None:
             known = default_gains(law)
         except ScenarioError as e:
             detail = str(e).split(": ", 1)[-1]
-            raise ScenarioError(f"{where}: {detail}") from None
+            absent = "cannot import the module" in detail and "ModuleNotFoundError" in detail
+            if not (absent and law != name and is_import_path(law)):
+                raise ScenarioError(f"{where}: {detail}") from None
+            known = None  # a plugin not installed here, not the law that runs: values only
         if not isinstance(gains, dict):
             raise ScenarioError(f"{where}: expected a mapping {{gain: value}}")
         for k, v in gains.items():
-            if k not in known:
+            if known is not None and k not in known:
                 names = ", ".join(sorted(known)) or "none"
                 raise ScenarioError(f"{where}.{k}: not a gain of {law} (known: {names})")
             if not _finite(v) or v < 0:

@@ -155,3 +155,20 @@ def test_a_projective_model_of_the_wrong_type_names_projective_model(tmp_path):
     with pytest.raises(ScenarioError, match=r"^projective_model: expected a ProjectiveArmModel"):
         run_scenario(s, projective_model="model.npz", out_dir=tmp_path / "out")
     assert json.loads((tmp_path / "out" / "metrics.json").read_text())["status"] == "error"
+
+
+def test_gains_of_a_plugin_not_installed_here_do_not_stop_another_law():
+    # A scenario shared by someone with a plugin this machine lacks: its gains are kept (for
+    # --controller switches) and checked for their values; the law that runs is unaffected.
+    g = "controller.gains.no_such_plugin_mod:Law"
+    s = load_scenario(ROLL180, overrides=[f"{g}.lambda=1"])
+    assert s.controller.name == "direct_two"
+    with pytest.raises(ScenarioError, match=r"^controller\.gains\.no_such_plugin_mod:Law\.lambda"):
+        load_scenario(ROLL180, overrides=[f"{g}.lambda=-1"])
+    with pytest.raises(ScenarioError, match=r"^controller\.name: cannot import"):
+        load_scenario(
+            ROLL180, overrides=[f"{g}.lambda=1", "controller.name=no_such_plugin_mod:Law"]
+        )
+    # a misspelled built-in is no plugin: still refused
+    with pytest.raises(ScenarioError, match=r"^controller\.gains\.direct_tow"):
+        load_scenario(ROLL180, overrides=["controller.gains.direct_tow.rotation=1"])
