@@ -115,6 +115,39 @@ def _measured_before_failing(out: Path, row: dict) -> dict:
     return kept
 
 
+#: keys of a row that are not the run's metrics
+_ROW_KEYS = ("label", "out_dir", "returncode")
+
+
+def _record_unrecorded_failure(out: Path, row: dict) -> None:
+    """Writes the reason of a failure into the run folder when the run could not: a run
+    killed after a timeout, a process that died or never started. As for a run that
+    records its own failure (README: failed runs), ``metrics.json`` gets the ``error`` key
+    (its other keys are what the run wrote before, or the empty ones) and ``error.txt``
+    the reason. A folder whose metrics.json already names an error is left alone (the run
+    recorded it, with its traceback in error.txt)."""
+    from projservo_drake.logs import atomic_write_bytes
+
+    path = out / "metrics.json"
+    try:
+        recorded = json.loads(path.read_text())
+    except (OSError, ValueError):
+        recorded = {}
+    if not isinstance(recorded, dict):
+        recorded = {}
+    if recorded.get("error"):
+        return
+    metrics = {**recorded, **{k: v for k, v in row.items() if k not in _ROW_KEYS}}
+    try:
+        if not out.is_dir():
+            return
+        atomic_write_bytes(path, (json.dumps(metrics, indent=2) + "\n").encode())
+        if not (out / "error.txt").is_file():
+            atomic_write_bytes(out / "error.txt", f"{row['error']}\n".encode())
+    except OSError:
+        pass  # the row keeps the reason; a folder that cannot be written must not lose it
+
+
 def _controller_of(job: Job):
     for item in reversed(job.overrides):
         key, _, value = item.partition("=")
@@ -136,6 +169,8 @@ def _row(job: Job, returncode, error: str) -> dict:
     if row is None:
         row = _failed_row(job, error or f"exit code {returncode}")
         row.update(_measured_before_failing(out, row))
+        if returncode != 0:  # (0: the run finished; its metrics.json is what is wrong)
+            _record_unrecorded_failure(out, row)
     elif row.get("status") == "error":
         row.setdefault("error", error)
     row.update(label=label, out_dir=str(out), returncode=returncode)

@@ -1,5 +1,6 @@
 """Persistent workers: the same rows as one process per run; crashes and hangs become rows."""
 
+import json
 import os
 import textwrap
 from pathlib import Path
@@ -94,6 +95,13 @@ def test_a_crash_or_a_hang_is_an_error_row_and_the_worker_is_replaced(faulty):
             timeout_s=20,
         )
         assert hang["status"] == "error" and "timeout" in hang["error"]
+        # Neither run could record why it failed: the folders say it (README: failed runs).
+        for folder, row, word in ((faulty / "c", crash, "died"), (faulty / "h", hang, "timeout")):
+            recorded = json.loads((folder / "metrics.json").read_text())
+            assert recorded["status"] == "error" and word in recorded["error"]
+            assert recorded["error"] == row["error"]
+            assert recorded["controller"] == row["controller"]
+            assert word in (folder / "error.txt").read_text()
         ok = w.run(Job(ROLL180, [*SHORT, "task.goal.angle_deg=10"], str(faulty / "ok")))
         assert ok["returncode"] == 0
         assert w.started == 3  # one process per failure, then a fresh one
@@ -135,3 +143,31 @@ def test_a_failed_row_keeps_what_the_run_measured_before_failing(tmp_path):
     measured.update(status="interrupted")
     (out / "metrics.json").write_text(json.dumps(measured))
     assert _row(job, 143, "projservo: terminated")["status"] == "interrupted"
+
+
+def test_a_run_killed_after_its_timeout_records_the_reason_in_its_folder(tmp_path):
+    from projservo_drake.analysis.metrics import empty_metrics
+    from projservo_drake.batch import _row
+
+    # What a run writes first (simulate: metrics.json with status error, no reason yet).
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "metrics.json").write_text(json.dumps(empty_metrics("roll180", "mymod:Slow")))
+    job = Job("diagrams/roll180.yaml", ["controller.name=mymod:Slow"], str(out), label="x")
+    row = _row(job, None, "timeout after 3.0 s")
+    assert row["error"] == "timeout after 3.0 s"
+    recorded = json.loads((out / "metrics.json").read_text())
+    assert recorded["status"] == "error" and recorded["error"] == "timeout after 3.0 s"
+    assert recorded["controller"] == "mymod:Slow" and recorded["sim_time_s"] is None
+    assert not {"label", "out_dir", "returncode"} & set(recorded)
+    assert (out / "error.txt").read_text() == "timeout after 3.0 s\n"
+    # A run that recorded its own failure keeps its record (and its traceback).
+    own = tmp_path / "own"
+    own.mkdir()
+    measured = {**empty_metrics("roll180", "direct_two"), "error": "RuntimeError: boom"}
+    (own / "metrics.json").write_text(json.dumps(measured))
+    (own / "error.txt").write_text("Traceback ...\nRuntimeError: boom\n")
+    job = Job("diagrams/roll180.yaml", ["controller.name=direct_two"], str(own))
+    assert _row(job, 1, "projservo: internal error: RuntimeError: boom")["status"] == "error"
+    assert json.loads((own / "metrics.json").read_text()) == measured
+    assert (own / "error.txt").read_text() == "Traceback ...\nRuntimeError: boom\n"

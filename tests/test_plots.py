@@ -142,3 +142,35 @@ def test_a_figure_that_cannot_be_drawn_is_skipped_with_one_warning(
     written = {Path(p).name for p in captured.out.split()}
     assert "visibility.png" not in written and not (tmp_path / "visibility.png").exists()
     assert written == {*FIGURES, "control_errors_direct_two.png"} - {"visibility.png"}
+
+
+def _damaged_copy(run, folder, name, data: bytes):
+    import shutil
+
+    shutil.copytree(run, folder)
+    (folder / name).write_bytes(data)
+    return folder
+
+
+def test_a_damaged_metrics_json_is_one_line_naming_it(short_runs, tmp_path, capsys):
+    tiny, _ = short_runs
+    bad = _damaged_copy(tiny, tmp_path / "R", "metrics.json", b"{bad\n")
+    assert main(["plot", str(bad), "--out", str(tmp_path / "P")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith(f"projservo: error: {bad / 'metrics.json'}: not readable run metrics")
+    assert "JSONDecodeError" in err[0]
+    assert not list((tmp_path / "P").glob("*.png"))
+
+
+def test_a_truncated_log_is_one_line_naming_it_among_several_runs(short_runs, tmp_path, capsys):
+    tiny, no_guidance = short_runs
+    log = (tiny / "log.npz").read_bytes()
+    assert len(log) > 1000
+    bad = _damaged_copy(tiny, tmp_path / "R2", "log.npz", log[:1000])
+    assert main(["plot", str(no_guidance), str(bad), "--out", str(tmp_path / "P")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith(f"projservo: error: {bad / 'log.npz'}: not a readable run log (")
+    assert "BadZipFile" in err[0] and "warning" not in err[0]
+    assert not list((tmp_path / "P").glob("*.png"))  # nothing drawn, not even the good run

@@ -28,7 +28,16 @@ STANDARD_FIGURES = {
 
 
 def check_run_folder(folder) -> Path:
-    """The folder, or a UserError naming what is missing."""
+    """The folder, or a UserError naming what is missing or cannot be read.
+
+    A damaged ``metrics.json`` (not a JSON object) or ``log.npz`` (truncated, not an
+    npz) is one line naming the file, e.g. ``R/log.npz: not a readable run log
+    (BadZipFile: ...)``, before any figure is drawn.
+    """
+    import json
+
+    from projservo_drake.logs import load_log
+
     folder = Path(folder)
     if not folder.is_dir():
         raise UserError(f"RUN_DIR: {folder} is not a folder")
@@ -37,7 +46,24 @@ def check_run_folder(folder) -> Path:
             raise UserError(
                 f"RUN_DIR: {folder} has no {name} (a folder written by projservo run --out)"
             )
+    path = folder / "metrics.json"
+    try:
+        metrics = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise UserError(f"{path}: not readable run metrics ({_reason(e)})") from None
+    if not isinstance(metrics, dict):
+        raise UserError(f"{path}: not readable run metrics (not a JSON object)")
+    path = folder / "log.npz"
+    try:
+        load_log(folder)
+    except Exception as e:  # BadZipFile, EOFError, ValueError, OSError, ...: a damaged file
+        raise UserError(f"{path}: not a readable run log ({_reason(e)})") from None
     return folder
+
+
+def _reason(e: BaseException) -> str:
+    msg = str(e).splitlines()[0] if str(e) else ""
+    return f"{type(e).__name__}: {msg}" if msg else type(e).__name__
 
 
 def run_labels(folders) -> list[str]:
