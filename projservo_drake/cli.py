@@ -18,6 +18,7 @@ from pathlib import Path
 
 from projservo_drake.errors import UserError
 from projservo_drake.sweep.compare import FAIL_ON_HELP, cmd_compare
+from projservo_drake.sweep.runner import MAX_TASKS
 
 
 def _overrides(args) -> list[str]:
@@ -435,7 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="task family: random, roll, canonical, translation_z, rotation_z, general, "
         "rotation_perp",
     )
-    w.add_argument("--n", type=int, help="number of tasks")
+    w.add_argument("--n", type=int, help=f"number of tasks (1 to {MAX_TASKS})")
     w.add_argument(
         "--controllers", metavar="A,B,...", help=f"laws to run on every task, each {_laws_help()}"
     )

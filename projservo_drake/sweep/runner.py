@@ -65,6 +65,10 @@ from projservo_drake.sweep.store import (  # noqa: F401  (COLUMNS, read_rows: pu
     read_rows,
 )
 
+#: the largest ``--n`` (tasks of one sweep): far above any sweep that can finish (a run
+#: takes seconds), low enough that a typo is refused at once instead of generating tasks
+MAX_TASKS = 100_000
+
 
 @dataclass
 class SweepRequest:
@@ -73,6 +77,8 @@ class SweepRequest:
     scenario: str
     family: str
     n: int
+    # Law names or import paths; a class (as run_scenario accepts) is swept by its
+    # ``package.module:Class`` path (one defined in __main__ is refused: workers import laws).
     controllers: list[str]
     out: str
     seed: int = 0
@@ -91,6 +97,22 @@ class SweepRequest:
     # before it is replaced; False: one fresh process per run (batch.run_job).
     persistent: bool = True
     jobs_per_worker: int = 25
+
+    def __post_init__(self):
+        if isinstance(self.controllers, (list, tuple)):
+            self.controllers = [_law_name(law) for law in self.controllers]
+
+
+def _law_name(law):
+    """A law class defined in an importable module as its ``module:Class`` path (the
+    processes of a sweep import it by that path); anything else as given."""
+    import inspect
+
+    from projservo_drake import laws
+
+    if inspect.isclass(law) and law.__module__ != "__main__" and "<locals>" not in law.__qualname__:
+        return laws.target_of(law)
+    return law
 
 
 def fault_columns(scenario) -> dict:
@@ -122,11 +144,27 @@ def check_request(req: SweepRequest) -> None:
 
     if req.family not in FAMILIES:
         raise UserError(f"--tasks: unknown family '{req.family}' (known: {', '.join(FAMILIES)})")
-    if req.n <= 0:
-        raise UserError(f"--n: must be > 0, got {req.n}")
+    if isinstance(req.n, bool) or not isinstance(req.n, int):
+        raise UserError(f"--n: must be a whole number of tasks, got {req.n!r}")
+    if not 0 < req.n <= MAX_TASKS:
+        raise UserError(f"--n: must be in [1, {MAX_TASKS}], got {req.n}")
+    if isinstance(req.controllers, str):
+        raise UserError(f"--controllers: a list of laws, got the string {req.controllers!r}")
     if not req.controllers:
         raise UserError("--controllers: needs at least one law")
     for law in req.controllers:
+        if isinstance(law, type):  # what __post_init__ left: not importable by its path
+            target = laws.target_of(law)
+            raise UserError(
+                f"--controllers: {law.__qualname__} is defined in {law.__module__} ({target}); "
+                "the processes a sweep starts import laws by module: move it to an importable "
+                "module"
+            )
+        if not isinstance(law, str):
+            raise UserError(
+                "--controllers: a law is a name, a package.module:Class path or a controller "
+                f"class, got {law!r} ({type(law).__name__})"
+            )
         try:
             laws.load_class(law, field_name="--controllers")
             laws.check_importable(law)

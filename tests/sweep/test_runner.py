@@ -229,6 +229,10 @@ def test_a_rig_bump_that_breaks_the_model_stops_the_run_without_a_crash(tmp_path
         (["--tasks", "spiral", "--n", "2", "--controllers", "direct_two"], "unknown family"),
         (["--tasks", "random", "--n", "0", "--controllers", "direct_two"], "--n"),
         (
+            ["--tasks", "random", "--n", "100000000", "--controllers", "direct_two"],
+            "--n: must be in [1, 100000], got 100000000",
+        ),
+        (
             ["--tasks", "random", "--n", "2", "--controllers", "direct_two,nope"],
             "unknown controller",
         ),
@@ -253,3 +257,54 @@ def test_malformed_sweep_requests_fail_at_once_with_one_line(args, message, tmp_
     assert rc == 2
     assert len(err) == 1 and message in err[0], err
     assert not (tmp_path / "out").exists()
+
+
+def _request(tmp_path, **kw):
+    return SweepRequest(
+        **{
+            "scenario": SCENARIO,
+            "family": "random",
+            "n": 2,
+            "controllers": ["direct_two"],
+            "out": str(tmp_path / "out"),
+            "progress": False,
+            **kw,
+        }
+    )
+
+
+def test_a_sweep_request_bounds_n(tmp_path):
+    from projservo_drake.errors import UserError
+    from projservo_drake.sweep.runner import MAX_TASKS, check_request
+
+    assert MAX_TASKS == 100_000
+    check_request(_request(tmp_path, n=MAX_TASKS))  # the bound itself is allowed
+    cases = ((MAX_TASKS + 1, "must be in"), (10**8, "must be in"), (2.5, "must be a whole"))
+    for n, message in cases:
+        with pytest.raises(UserError, match=f"^--n: {message}"):
+            run_sweep(_request(tmp_path, n=n))
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_sweep_request_takes_a_law_class_by_its_import_path(tmp_path):
+    import projservo_drake as ps
+    from projservo_drake.errors import UserError
+    from projservo_drake.sweep.runner import check_request
+    from projservo_drake.systems.controllers.direct import DirectTwo
+
+    req = _request(tmp_path, controllers=[DirectTwo, "pbvs"])
+    assert req.controllers == [f"{DirectTwo.__module__}:DirectTwo", "pbvs"]
+    check_request(req)
+    # A class the workers could not import by its path: the clear error, not a garbled one.
+    Main = type("Main", (ps.ControllerBlock,), {"__module__": "__main__"})
+
+    class Local(ps.ControllerBlock):
+        pass
+
+    for cls, where in ((Main, "__main__"), (Local, __name__)):
+        with pytest.raises(UserError, match=f"^--controllers: .*defined in {where} .*importable"):
+            check_request(_request(tmp_path, controllers=[cls]))
+    with pytest.raises(UserError, match="^--controllers: a law is a name.*got 3 \\(int\\)"):
+        check_request(_request(tmp_path, controllers=[3]))
+    with pytest.raises(UserError, match="^--controllers: a list of laws"):
+        check_request(_request(tmp_path, controllers="direct_two"))
