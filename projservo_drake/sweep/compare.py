@@ -559,7 +559,9 @@ RULES = {
         ),
     )
 }
-DEFAULT_FAIL_ON = "success_drop:0.05,new_occluded:1,nan:1"
+# errors:1: a run that fails (status error: a crash, a timeout) is no statistical outcome;
+# a NEW whose runs all fail must not pass because few tasks make no drop significant.
+DEFAULT_FAIL_ON = "success_drop:0.05,new_occluded:1,nan:1,errors:1"
 FAIL_ON_HELP = (
     "regression rules, comma-separated NAME:VALUE (or 'none'; 'default' = "
     f"{DEFAULT_FAIL_ON}): "

@@ -241,9 +241,33 @@ def test_a_nan_command_or_a_failed_run_on_new_is_a_regression(tmp_path):
     rows = good_rows(5)
     rows[4] = run_row(2, "direct_two", status="error", err="", error="timeout after 1 s")
     new = write_sweep(tmp_path / "new2", rows)
-    assert compare(base, new, tmp_path)[0] == 0  # one lost task of five: not significant
-    rc, rec = compare(base, new, tmp_path, "--fail-on", "errors:1")
-    assert rc == 3 and rec["regressions"][0]["tasks"] == ["random-s0-0002"]
+    # One lost task of five is not significant, but a failed run is a regression by default.
+    old_default = "success_drop:0.05,new_occluded:1,nan:1"
+    assert compare(base, new, tmp_path, "--fail-on", old_default)[0] == 0
+    for fail_on in ((), ("--fail-on", "errors:1"), ("--fail-on", "default")):
+        rc, rec = compare(base, new, tmp_path, *fail_on)
+        assert rc == 3 and [(r["law"], r["rule"]) for r in rec["regressions"]] == [
+            ("direct_two", "errors")
+        ]
+        assert rec["regressions"][0]["tasks"] == ["random-s0-0002"]
+
+
+def test_a_new_sweep_whose_every_run_failed_is_a_regression_by_default(tmp_path, capsys):
+    base = write_sweep(tmp_path / "base", good_rows(2))
+    rows = [
+        run_row(k, law, status="error", err="", error="timeout after 0.01 s", returncode="")
+        for k in range(2)
+        for law in LAWS
+    ]
+    new = write_sweep(tmp_path / "new", rows)
+    rc, rec = compare(base, new, tmp_path)
+    assert rc == 3
+    assert sorted((r["law"], r["rule"], r["value"]) for r in rec["regressions"]) == [
+        ("direct_two", "errors", 2),
+        ("pbvs", "errors", 2),
+    ]
+    # Both sides failing on the same task is no regression (nothing got worse).
+    assert compare(new, new, tmp_path)[0] == 0
 
 
 def test_slower_trips_when_the_interval_of_the_median_change_is_above_the_threshold(tmp_path):
@@ -502,14 +526,15 @@ def test_bad_fail_on_specs_are_refused_with_one_line(spec, message, tmp_path, ca
 
 
 def test_fail_on_syntax():
-    assert parse_fail_on(None) == {"success_drop": 0.05, "new_occluded": 1, "nan": 1}
+    default = {"success_drop": 0.05, "new_occluded": 1, "nan": 1, "errors": 1}
+    assert parse_fail_on(None) == default
     assert parse_fail_on("none") == {}
     assert parse_fail_on("default,lost:2,success_drop:0.01") == {
+        **default,
         "success_drop": 0.01,
-        "new_occluded": 1,
-        "nan": 1,
         "lost": 2,
     }
+    assert parse_fail_on("default,errors:3")["errors"] == 3
     assert parse_fail_on(" slower:0.5 , errors:3 ") == {"slower": 0.5, "errors": 3}
 
 
