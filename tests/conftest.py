@@ -11,6 +11,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 # The suite compiles the kernels once (below) and runs them, in this process and in the
 # subprocesses it starts; PROJSERVO_JIT=0 in the environment still runs it on the reference.
 os.environ.setdefault("PROJSERVO_JIT", "1")
+# As the package's compiling children (projective._jit._child_env): numba's error messages,
+# which it builds for every typing template it tries, without colorama's markup.
+os.environ.setdefault("NUMBA_DISABLE_ERROR_MESSAGE_HIGHLIGHTING", "1")
 
 # Property tests draw fresh examples on a developer's machine; under CI (the
 # variable .ci/run sets) they draw the same examples every run, so that a
