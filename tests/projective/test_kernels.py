@@ -16,7 +16,7 @@ that is not ok has no sign.
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -96,7 +96,12 @@ def assert_same_mechanism(mk, mr, mp=None):
         close(mk.basis, mr.basis, spread=deviation(g("basis"), mr.basis))
     else:  # the kernel vector of a mechanism that is not ok: no sign
         sign = np.sign(np.vdot(mk.basis, mr.basis)) or 1.0
-        close(sign * mk.basis, mr.basis, rtol=1e-7)
+        # (a nearly singular mechanism's kernel vector is as sensitive as its Gram is ill
+        # conditioned: allow the reference's own change under the perturbation, aligned)
+        bp = None if mp is None or mp.basis.shape != mr.basis.shape else mp.basis
+        if bp is not None:
+            bp = (np.sign(np.vdot(bp, mr.basis)) or 1.0) * bp
+        close(sign * mk.basis, mr.basis, rtol=1e-7, spread=deviation(bp, mr.basis))
 
 
 def assert_same_partition(pk, pr, pp=None):
@@ -260,6 +265,9 @@ def test_prediction_gate_equals_the_reference(seed, gate):
     positive=st.booleans(),
     prepared=st.booleans(),
 )
+# a nearly singular mechanism whose kernel vector differs by 6e-7 relative between the two
+# eigen-solvers (found by a non-derandomized run: within the reference's own sensitivity)
+@example(seed=26376, spread=0.4, noise=0.5, centre=None, positive=False, prepared=False)
 def test_partition_equals_the_reference_on_random_tasks(
     seed, spread, noise, centre, positive, prepared
 ):
