@@ -436,12 +436,22 @@ class Complex(ps.ControllerBlock):
 class Nothing(ps.ControllerBlock):
     def compute(self, obs, goal, q):
         return None
+
+
+class NonFinite(ps.ControllerBlock):
+    def compute(self, obs, goal, q):
+        return np.full(6, np.nan)
 """
 
 
 @pytest.mark.parametrize(
     "law, says",
-    [("WrongShape", "shape (3,) (expected (6,))"), ("Complex", "complex"), ("Nothing", "None")],
+    [
+        ("WrongShape", "shape (3,) (expected (6,))"),
+        ("Complex", "complex"),
+        ("Nothing", "None"),
+        ("NonFinite", "non-finite values"),
+    ],
 )
 def test_a_malformed_command_stops_the_arm_and_says_why(law, says, plugin_dir):
     (plugin_dir / "bad_output.py").write_text(BAD_OUTPUT)

@@ -268,8 +268,8 @@ class ControllerBlock(LeafSystem):
 
 
 def _command(system, context, raw, n: int):
-    """The law's result as a finite float (n,) command, or None (after one line on stderr
-    saying what was wrong when it is not merely non-finite: a shape, None, complex values)."""
+    """The law's result as a finite float (n,) command, or None after one line on stderr saying
+    what was wrong (non-finite values, a shape, None, complex values)."""
     if type(raw) is np.ndarray and raw.dtype == np.float64 and raw.shape == (n,):
         if _finite(raw):
             return raw
@@ -284,6 +284,8 @@ def _command(system, context, raw, n: int):
             problem = f"an array of shape {qdot.shape} (expected ({n},))"
         elif _finite(qdot):
             return qdot
+        else:  # from inputs the block checked finite: the law's own NaN or inf
+            problem = "non-finite values"
     if problem is not None:
         import sys
 
