@@ -37,6 +37,7 @@ _API = {
     "Scenario": "projservo_drake.scenario",
     "build_closed_loop": "projservo_drake.diagram",
     "ClosedLoop": "projservo_drake.diagram",
+    "insert_after": "projservo_drake.diagram",
     "run_scenario": "projservo_drake.simulate",
     "RunResult": "projservo_drake.simulate",
     "load_log": "projservo_drake.logs",

@@ -92,6 +92,39 @@ class ClosedLoop:
         return getattr(self.controller, "law_name", "") or self.scenario.controller.name
 
 
+def insert_after(builder: DiagramBuilder, output, system, *, input_index: int = 0,
+                 output_index: int = 0):  # fmt: skip
+    """Puts ``system`` between the output port ``output`` and every input it feeds.
+
+    For an ``extend`` callback: ``insert_after(builder, loop.sensor.GetOutputPort(
+    "observations"), MySensorModel(...))`` makes each consumer of the sensor (the
+    reconstruction, the controller, the observation log) read the system's output
+    ``output_index`` instead, and feeds ``output`` to its input ``input_index``. Returns the
+    system (added to the builder if it is not yet). ScenarioError when the sizes differ.
+    """
+    src_sys, src_index = output.get_system(), output.get_index()
+    targets = [
+        (dst_sys, dst_index)
+        for (dst_sys, dst_index), (s, i) in builder.connection_map().items()
+        if s is src_sys and i == src_index
+    ]
+    inp, out = system.get_input_port(input_index), system.get_output_port(output_index)
+    for port, what in ((inp, "input"), (out, "output")):
+        if port.size() != output.size():
+            raise ScenarioError(
+                f"extend: {system.get_name()}'s {what} {port.get_name()} has size "
+                f"{port.size()}, {src_sys.get_name()}.{output.get_name()} has {output.size()}"
+            )
+    if system not in builder.GetSystems():
+        builder.AddSystem(system)
+    for dst_sys, dst_index in targets:
+        dst = dst_sys.get_input_port(int(dst_index))
+        builder.Disconnect(output, dst)
+        builder.Connect(out, dst)
+    builder.Connect(output, inp)
+    return system
+
+
 def goal_images(scenario: Scenario, world: World, X_WT_goal, q_goal=None) -> np.ndarray:
     """The goal stereo observation: the mean of ``goal.frames`` captures at the goal.
 
@@ -453,7 +486,8 @@ def build_closed_loop(
     projective_model: the identified model, required by the projective laws
     (``needs_projective_model``); also gives the loop its reconstruction block.
     extend: ``callback(builder, loop)`` called before the diagram is built, with
-    ``loop`` the :class:`ClosedLoop` so far (handles to every part).
+    ``loop`` the :class:`ClosedLoop` so far (handles to every part); after the scenario's own
+    ``extend`` list (projservo_drake/extensions.py), which every process of a sweep applies.
     meshcat: a ``pydrake.geometry.Meshcat`` for a live view (publishing at 30 Hz).
     save_images: a folder for the rendered sensor's frames (PNG).
     """
@@ -564,6 +598,10 @@ def build_closed_loop(
         joint_positions=q_port,
         builder=builder,
     )
+    if scenario.extend:
+        from projservo_drake.extensions import apply_extensions
+
+        apply_extensions(scenario.extend, builder, loop)
     if extend is not None:
         extend(builder, loop)
     loop.diagram = builder.Build()

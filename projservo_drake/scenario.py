@@ -245,6 +245,11 @@ class Scenario:
     duration_s: float = 20.0
     # Plant (and velocity-interface) step (s).
     plant_step_s: float = 0.001
+    # Diagram extensions of one's own: import paths "package.module:function" of callbacks
+    # function(builder, loop), called in order before the closed loop is built (a sensor model,
+    # a filter, a logger; projservo_drake/extensions.py). Every process that runs the scenario
+    # applies them (a sweep's runs and workers too).
+    extend: list[str] = field(default_factory=list)
 
 
 def _set_dotted(tree: dict, key: str, value) -> None:
@@ -424,7 +429,13 @@ def _type_problem(t, value, name: str):
         return name, f"expected true or false, got {_describe(value)}"
     if t is str and not isinstance(value, str):
         return name, f"expected a string, got {_describe(value)}"
-    if origin is list:
+    if origin is list and t.__args__[0] is str:
+        if not isinstance(value, list):
+            return name, f"expected a list of strings, got {_describe(value)}"
+        for k, v in enumerate(value):
+            if not isinstance(v, str):
+                return name, f"expected a list of strings, item {k} is {_describe(v)}"
+    elif origin is list:
         if not isinstance(value, list):
             return name, f"expected a list of numbers, got {_describe(value)}"
         for k, v in enumerate(value):
@@ -708,6 +719,10 @@ def validate(s: Scenario) -> None:
         f"must be <= {MAX_NOISE_PX} (negative: the sensor's noise)",
     )
     _check_seed(i.seed, "identification.seed")
+    _check(isinstance(s.extend, list), "extend", "expected a list of package.module:function")
+    from projservo_drake.extensions import load_extensions
+
+    load_extensions(s.extend)  # importable callbacks of (builder, loop), each named extend[i]
     _check(
         _finite(i.move_s) and 0 < i.move_s <= MAX_MOVE_S,
         "identification.move_s",

@@ -1,0 +1,87 @@
+"""Diagram extensions named in a scenario: ``extend: [package.module:function, ...]``.
+
+A scenario's ``extend`` lists import paths of callbacks ``function(builder, loop)``, called in
+order when the closed loop is built, before the ``extend=`` callback of
+:func:`projservo_drake.diagram.build_closed_loop` and before ``DiagramBuilder.Build``: a sensor
+model, a filter, a disturbance or a logger of one's own. Because they are part of the scenario,
+they reach every process that runs it (``projservo run``, ``benchmark``, each run and worker of
+a sweep, Dask workers), as a plugin law's ``controller.name`` does; the module must be
+importable there (its folder on ``sys.path``, or ``PYTHONPATH``: a sweep's processes get the
+folders the parent imports from).
+
+No Drake import here (the callbacks receive Drake's builder; this module only finds them).
+"""
+
+import importlib
+import inspect
+
+from projservo_drake.errors import ScenarioError
+
+
+def is_import_path(path) -> bool:
+    """Whether ``path`` has the form ``package.module:function``."""
+    if not isinstance(path, str):
+        return False
+    module, sep, attr = path.partition(":")
+    return bool(sep and module and attr) and all(
+        part.isidentifier() for part in [*module.split("."), *attr.split(".")]
+    )
+
+
+def load_extension(path, where: str):
+    """The callback ``path`` names (``package.module:function``); ScenarioError naming
+    ``where`` (``extend[0]``) when it is malformed, cannot be imported or is not a callable
+    of two arguments (builder, loop)."""
+    if not is_import_path(path):
+        raise ScenarioError(
+            f"{where}: expected an import path package.module:function, got {path!r}"
+        )
+    module_name, _, attr = path.partition(":")
+    try:
+        obj = importlib.import_module(module_name)
+    except Exception as e:  # ImportError, SyntaxError, or anything the module raises
+        msg = str(e).splitlines()[0] if str(e) else ""
+        hint = ""
+        if isinstance(e, ModuleNotFoundError) and e.name == module_name.partition(".")[0]:
+            hint = " (the module's folder must be on sys.path: e.g. PYTHONPATH=.)"
+        raise ScenarioError(
+            f"{where}: cannot import {module_name} ({path}): {type(e).__name__}: {msg}{hint}"
+        ) from None
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ScenarioError(f"{where}: module {module_name} has no {attr}")
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise ScenarioError(f"{where}: {path} is not callable ({type(obj).__name__})")
+    try:
+        inspect.signature(obj).bind(None, None)
+    except TypeError:
+        raise ScenarioError(f"{where}: {path} must take two arguments (builder, loop)") from None
+    except ValueError:  # no signature to read (a builtin): let the call tell
+        pass
+    return obj
+
+
+def load_extensions(paths) -> list:
+    """[(where, path, callback)] of a scenario's ``extend`` list, each checked."""
+    return [(f"extend[{i}]", p, load_extension(p, f"extend[{i}]")) for i, p in enumerate(paths)]
+
+
+def apply_extensions(paths, builder, loop) -> None:
+    """Calls each callback of ``paths`` with (builder, loop); an exception a callback raises
+    is a ScenarioError naming it (the run's results are written as for any user error; the
+    traceback with ``PROJSERVO_DEBUG=1``)."""
+    import os
+    import sys
+    import traceback
+
+    for where, path, f in load_extensions(paths):
+        try:
+            f(builder, loop)
+        except ScenarioError:
+            raise
+        except Exception as e:  # noqa: BLE001  (the user's callback: one line, not a traceback)
+            if os.environ.get("PROJSERVO_DEBUG"):
+                traceback.print_exception(e, file=sys.stderr)
+            msg = str(e).splitlines()[0] if str(e) else ""
+            raise ScenarioError(f"{where}: {path} raised {type(e).__name__}: {msg}") from None
