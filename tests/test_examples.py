@@ -27,6 +27,18 @@ def test_custom_controller_example_runs_and_sweeps_the_users_law(tmp_path):
     assert table and "| 2 | 100.0 % |" in table[0], proc.stdout
 
 
+def test_custom_sensor_example_hides_a_marker_in_the_run_and_every_sweep_worker(tmp_path):
+    env_path = os.environ.pop("PYTHONPATH", None)  # the example relies on sys.path alone
+    try:
+        proc = _run([str(EXAMPLES / "custom_sensor.py"), "--out", str(tmp_path / "s")], tmp_path)
+    finally:
+        if env_path is not None:
+            os.environ["PYTHONPATH"] = env_path
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "marker 7 hidden from camera 1: converged (hidden: True)" in proc.stdout
+    assert "sweep: 2 runs, marker 7 hidden from camera 1 in every run: True" in proc.stdout
+
+
 def test_compose_diagram_example_halves_the_command(tmp_path):
     proc = _run([str(EXAMPLES / "compose_diagram.py")], tmp_path)
     assert proc.returncode == 0, proc.stdout + proc.stderr
