@@ -229,6 +229,13 @@ class FaultsConfig:
 
 @dataclass
 class Scenario:
+    """One closed-loop experiment: the models, the rig, the sensor, the task, the
+    identification, the trajectories, the law and its gains, the arm interface, convergence,
+    faults, timing and diagram extensions (each field's meaning and accepted values:
+    ``projservo scenario --defaults``). Load one with :func:`load_scenario` (a YAML file in
+    ``diagrams/``, ``dotted.key=value`` overrides); :func:`validate` checks one changed in
+    Python."""
+
     # A short name, written to metrics.json.
     name: str = "unnamed"
     models: ModelsConfig = field(default_factory=ModelsConfig)
