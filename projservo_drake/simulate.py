@@ -210,8 +210,8 @@ def run_scenario(
 
 
 def _error_text(e: BaseException) -> str:
-    if isinstance(e, KeyboardInterrupt):
-        return "interrupted (KeyboardInterrupt)\n"
+    if isinstance(e, KeyboardInterrupt):  # Ctrl-C, or SIGTERM (the command's Terminated)
+        return f"interrupted ({type(e).__name__})\n"
     return "".join(traceback.format_exception(e))
 
 
