@@ -186,7 +186,7 @@ def run_scenario(
         simulator.Initialize()
         _advance(simulator, scenario.duration_s, progress)
     except BaseException as e:  # keep the log, report, re-raise below (Ctrl-C too)
-        failed = e
+        failed = _explained(e)
     wall = time.perf_counter() - t_wall
     metrics, log = collect(loop, context, wall_time_s=wall, failed=failed)
     if projective_model is not None:
@@ -207,6 +207,33 @@ def run_scenario(
     if failed is not None:
         raise failed
     return RunResult(metrics=metrics, log=log, out_dir=out)
+
+
+#: Drake's words when the arm receives a non-finite command (kinematic, dynamic arm).
+_NONFINITE_ARM_INPUT = ("condition 'AllFinite(q)' failed", "contains NaN")
+
+
+class ArmInputNotFinite(UserError):
+    """The arm interface received a NaN or infinite command. The controller blocks never send
+    one (their latch stops the arm), so it came from a system between the controller and the
+    arm: an ``extend`` callback's."""
+
+
+def _explained(e: BaseException) -> BaseException:
+    """Drake's error for a non-finite arm input, said in the loop's terms (the original is the
+    cause, its traceback in error.txt); any other exception as it is."""
+    # (a failed DRAKE_DEMAND comes as a SystemExit whose code is the message)
+    drake = isinstance(e, RuntimeError) or (isinstance(e, SystemExit) and isinstance(e.code, str))
+    text = e.code if isinstance(e, SystemExit) else str(e)
+    if drake and any(w in text for w in _NONFINITE_ARM_INPUT):
+        new = ArmInputNotFinite(
+            "the arm received a non-finite joint command (a controller block never sends one: "
+            "a system an extension put between the controller and the arm produced it); "
+            f"Drake: {[ln for ln in text.splitlines() if ln.strip()][-1]}"
+        )
+        new.__cause__ = e
+        return new
+    return e
 
 
 def _error_text(e: BaseException) -> str:

@@ -49,6 +49,24 @@ def hide_marker_7(builder, loop):
     insert_after(builder, loop.sensor.GetOutputPort("observations"), HideMarker(N, 7))
 
 
+class NaNAfter(LeafSystem):
+    """Passes the command on, NaN from t = 0.5 s (a user's filter with a bug)."""
+
+    def __init__(self, n):
+        super().__init__()
+        self.DeclareVectorInputPort("command_in", n)
+        self.DeclareVectorOutputPort("command", n, self._calc)
+
+    def _calc(self, context, output):
+        x = self.get_input_port().Eval(context).copy()
+        output.SetFromVector(x * np.nan if context.get_time() > 0.5 else x)
+
+
+def nan_to_the_arm(builder, loop):
+    n = loop.world.plant.num_positions()
+    insert_after(builder, loop.controller.GetOutputPort("joint_velocity_command"), NaNAfter(n))
+
+
 def boom(builder, loop):
     raise RuntimeError("the user's callback failed")
 
@@ -164,3 +182,17 @@ def test_insert_after_refuses_a_system_of_another_size():
     feeds = {k[0].get_name(): v[0].get_name() for k, v in b.connection_map().items()}
     assert feeds == {sinks[0].get_name(): mid.get_name(), sinks[1].get_name(): mid.get_name(),
                      mid.get_name(): src.get_name()}  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", ["kinematic", "dynamic"])
+def test_a_nan_an_extension_sends_to_the_arm_is_one_line_with_the_log(kind, user_dir, tmp_path):
+    out = tmp_path / "out"
+    args = ["run", ROLL180, "--set", f"arm_interface.kind={kind}", "--duration", "1.5"]
+    proc = _cli([*args, "--set", 'extend=["userext:nan_to_the_arm"]', "--out", str(out)],
+                user_dir, tmp_path)  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "the arm received a non-finite joint command" in lines[0]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "error" and "non-finite joint command" in metrics["error"]
+    assert (out / "log.npz").is_file() and "Drake" in (out / "error.txt").read_text()
