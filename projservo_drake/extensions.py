@@ -12,7 +12,6 @@ folders the parent imports from).
 No Drake import here (the callbacks receive Drake's builder; this module only finds them).
 """
 
-import importlib
 import inspect
 
 from projservo_drake.errors import ScenarioError
@@ -36,21 +35,9 @@ def load_extension(path, where: str):
         raise ScenarioError(
             f"{where}: expected an import path package.module:function, got {path!r}"
         )
-    module_name, _, attr = path.partition(":")
-    try:
-        obj = importlib.import_module(module_name)
-    except Exception as e:  # ImportError, SyntaxError, or anything the module raises
-        msg = str(e).splitlines()[0] if str(e) else ""
-        hint = ""
-        if isinstance(e, ModuleNotFoundError) and e.name == module_name.partition(".")[0]:
-            hint = " (the module's folder must be on sys.path: e.g. PYTHONPATH=.)"
-        raise ScenarioError(
-            f"{where}: cannot import {module_name} ({path}): {type(e).__name__}: {msg}{hint}"
-        ) from None
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise ScenarioError(f"{where}: module {module_name} has no {attr}")
-        obj = getattr(obj, part)
+    from projservo_drake.laws import import_target
+
+    obj = import_target(path, where=where, what="the extension")
     if not callable(obj):
         raise ScenarioError(f"{where}: {path} is not callable ({type(obj).__name__})")
     try:

@@ -233,6 +233,13 @@ def resolve(name, *, field_name: str = "controller.name") -> str | type:
 
 
 def _import(target: str, name: str, field_name: str) -> type:
+    return import_target(target, where=field_name, what=f"controller '{name}'")
+
+
+def import_target(target: str, *, where: str, what: str):
+    """The object that ``target`` (``package.module:Attr``) names; a ScenarioError starting
+    with ``where`` and naming ``what`` when its module cannot be imported or lacks it (a laws'
+    and a scenario's ``extend`` entries, projservo_drake/extensions.py)."""
     module_name, _, attr = target.partition(":")
     try:
         obj = importlib.import_module(module_name)
@@ -247,14 +254,12 @@ def _import(target: str, name: str, field_name: str) -> type:
                 "the working directory)"
             )
         raise ScenarioError(
-            f"{field_name}: cannot import the module of controller '{name}' ({target}): "
+            f"{where}: cannot import the module of {what} ({target}): "
             f"{type(e).__name__}: {msg}{hint}"
         ) from None
     for part in attr.split("."):
         if not hasattr(obj, part):
-            raise ScenarioError(
-                f"{field_name}: controller '{name}': module {module_name} has no {attr}"
-            )
+            raise ScenarioError(f"{where}: {what}: module {module_name} has no {attr}")
         obj = getattr(obj, part)
     return obj
 

@@ -142,8 +142,8 @@ def test_an_extension_reaches_every_run_of_a_two_worker_sweep(user_dir, tmp_path
 @pytest.mark.parametrize(
     "value, says",
     [
-        ('["no_such_module_q9:f"]', "extend[0]: cannot import no_such_module_q9"),
-        ('["userext:nope"]', "extend[0]: module userext has no nope"),
+        ('["no_such_module_q9:f"]', "extend[0]: cannot import the module of the extension"),
+        ('["userext:nope"]', "extend[0]: the extension: module userext has no nope"),
         ('["userext:NOT_A_FUNCTION"]', "extend[0]: userext:NOT_A_FUNCTION is not callable"),
         ('["not a path"]', "extend[0]: expected an import path"),
         (
