@@ -163,7 +163,7 @@ def _record_unrecorded_failure(out: Path, row: dict) -> None:
     (its other keys are what the run wrote before, or the empty ones) and ``error.txt``
     the reason. A folder whose metrics.json already names an error is left alone (the run
     recorded it, with its traceback in error.txt)."""
-    from projservo_drake.logs import atomic_write_bytes
+    from projservo_drake.logs import atomic_write_bytes, write_json
 
     path = out / "metrics.json"
     try:
@@ -178,7 +178,7 @@ def _record_unrecorded_failure(out: Path, row: dict) -> None:
     try:
         if not out.is_dir():
             return
-        atomic_write_bytes(path, (json.dumps(metrics, indent=2) + "\n").encode())
+        write_json(path, metrics)
         if not (out / "error.txt").is_file():
             atomic_write_bytes(out / "error.txt", f"{row['error']}\n".encode())
     except OSError:

@@ -183,6 +183,11 @@ def load_log(run: str | os.PathLike) -> RunLog:
     return RunLog(arrays, schema)
 
 
+def write_json(path, data: dict) -> None:
+    """``data`` as indented JSON, written atomically."""
+    atomic_write_bytes(path, (json.dumps(data, indent=2, sort_keys=False) + "\n").encode())
+
+
 def atomic_write_bytes(path, data: bytes) -> None:
     """Writes ``data`` to ``path`` through a temporary file and a rename (never torn)."""
     path = Path(path)

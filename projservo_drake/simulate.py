@@ -10,7 +10,6 @@ renamed into place), so a killed process never leaves a torn one.
 
 from __future__ import annotations
 
-import json
 import time
 import traceback
 from dataclasses import dataclass
@@ -25,7 +24,7 @@ from projservo_drake.analysis.metrics import (
     handover_metrics,
 )
 from projservo_drake.errors import ScenarioError, UserError
-from projservo_drake.logs import LogSchema, RunLog, atomic_write_bytes, save_log
+from projservo_drake.logs import LogSchema, RunLog, atomic_write_bytes, save_log, write_json
 from projservo_drake.scenario import Scenario, dump_scenario, validate
 
 
@@ -49,11 +48,6 @@ class RunResult:
     @property
     def converged(self) -> bool:
         return bool(self.metrics["converged"])
-
-
-def write_json(path: Path, data: dict) -> None:
-    """``data`` as indented JSON, written atomically."""
-    atomic_write_bytes(path, (json.dumps(data, indent=2, sort_keys=False) + "\n").encode())
 
 
 def prepare_out_dir(out) -> Path:
