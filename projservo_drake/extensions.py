@@ -17,26 +17,16 @@ import inspect
 from projservo_drake.errors import ScenarioError
 
 
-def is_import_path(path) -> bool:
-    """Whether ``path`` has the form ``package.module:function``."""
-    if not isinstance(path, str):
-        return False
-    module, sep, attr = path.partition(":")
-    return bool(sep and module and attr) and all(
-        part.isidentifier() for part in [*module.split("."), *attr.split(".")]
-    )
-
-
 def load_extension(path, where: str):
     """The callback ``path`` names (``package.module:function``); ScenarioError naming
     ``where`` (``extend[0]``) when it is malformed, cannot be imported or is not a callable
     of two arguments (builder, loop)."""
-    if not is_import_path(path):
+    from projservo_drake.laws import import_target, is_import_path
+
+    if not isinstance(path, str) or not is_import_path(path):
         raise ScenarioError(
             f"{where}: expected an import path package.module:function, got {path!r}"
         )
-    from projservo_drake.laws import import_target
-
     obj = import_target(path, where=where, what="the extension")
     if not callable(obj):
         raise ScenarioError(f"{where}: {path} is not callable ({type(obj).__name__})")
