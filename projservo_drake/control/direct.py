@@ -118,8 +118,21 @@ def reference_along(e0, mu, dmu) -> Reference:
     return Reference((1.0 - np.asarray(mu, float)) * e0, -np.asarray(dmu, float) * e0)
 
 
+def _check_speed(max_joint_speed) -> None:
+    """None (no limit) or a number >= 0: a negative limit would reverse the command, NaN would
+    silently mean no limit."""
+    if max_joint_speed is not None and not (
+        isinstance(max_joint_speed, (int, float, np.floating, np.integer))
+        and max_joint_speed >= 0.0
+    ):
+        raise ControlError(
+            f"max_joint_speed must be a number >= 0 (rad/s) or None, got {max_joint_speed!r}"
+        )
+
+
 def limit_joint_speed(qdot: np.ndarray, max_joint_speed: float | None) -> np.ndarray:
     """Scale ``qdot`` (n,) uniformly so that ``max |qdot_j| <= max_joint_speed`` (rad/s)."""
+    _check_speed(max_joint_speed)
     if max_joint_speed is None:
         return qdot
     peak = float(np.max(np.abs(qdot))) if qdot.size else 0.0
@@ -208,6 +221,7 @@ def direct_three(
     partition: a Partition (status ok). gains: (3,) (λt, λr, λp), 1/s.
     reference: optional feed-forward + feed-back (module doc). Returns q̇ (n,), rad/s.
     """
+    _check_speed(max_joint_speed)
     if _jit.ENABLED:
         _check(partition)
         lam = _gains(gains, 3)
@@ -699,6 +713,7 @@ def direct_two(
     (τ for ROTATION_FIRST, θr for TRANSLATION_FIRST), and then ``reference`` is on (τ, θr, θp).
     Returns q̇ (n,), rad/s.
     """
+    _check_speed(max_joint_speed)
     if _jit.ENABLED:
         _check(partition)
         b = branch if type(branch) is FusedBranch else FusedBranch(branch)

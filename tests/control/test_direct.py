@@ -179,3 +179,21 @@ def test_direct_two_with_a_precomputed_fusion_is_the_same_law(setup):
     a = direct_two(part, [0.5, 0.7], ops)
     b = direct_two(part, [0.5, 0.7], ops, fused=(qs, ts))
     np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), "fast", [1.0]])
+def test_a_negative_or_nan_speed_limit_is_refused(setup, bad):
+    # (a negative limit reversed the command; NaN silently meant no limit)
+    from projservo_drake.control.direct import ControlError, direct_three
+
+    scene, kin, A_home, _ = setup
+    q0 = scene.world.q_home
+    p, ops = _partition(setup, q0, kin.forward(q0 + 0.3) @ A_home)
+    for call in (
+        lambda: direct_two(p, [1.0, 1.0], ops, max_joint_speed=bad),
+        lambda: direct_three(p, [1.0, 1.0, 1.0], max_joint_speed=bad),
+        lambda: limit_joint_speed(np.ones(6), bad),
+    ):
+        with pytest.raises(ControlError, match="max_joint_speed must be a number >= 0"):
+            call()
+    assert np.all(limit_joint_speed(np.ones(6), 0.0) == 0.0)  # 0: stop, a legal limit
