@@ -626,6 +626,7 @@ MAX_LATENCY_FRAMES = 100
 MAX_IMAGE_PX = 16384
 MAX_NOISE_PX = 100.0
 MAX_TRIAL_ANGLES = 20
+MIN_TRIAL_DEG = 1e-3  # a trial motion the identification can tell from none (1.7e-5 rad)
 MAX_SEED = 2**63 - 1
 MAX_MOVE_S = 60.0
 MAX_POSITION_M = 1e4  # |coordinate| of a point or translation (squares stay far from overflow)
@@ -716,9 +717,9 @@ def validate(s: Scenario) -> None:
     _check(all(map(_finite, i.home_q_deg)), "identification.home_q_deg", "must be finite")
     _check(
         1 <= len(i.trial_angles_deg) <= MAX_TRIAL_ANGLES
-        and all(_finite(a) and 0 < abs(a) < 90 for a in i.trial_angles_deg),
+        and all(_finite(a) and MIN_TRIAL_DEG <= abs(a) < 90 for a in i.trial_angles_deg),
         "identification.trial_angles_deg",
-        f"needs 1 to {MAX_TRIAL_ANGLES} nonzero angles with |angle| < 90 deg",
+        f"needs 1 to {MAX_TRIAL_ANGLES} angles with {MIN_TRIAL_DEG:g} <= |angle| < 90 deg",
     )
     _check(
         _finite(i.noise_px) and i.noise_px <= MAX_NOISE_PX,

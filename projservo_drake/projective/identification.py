@@ -579,7 +579,9 @@ def _as_views(home, trials, n_joints):
         if not (0 <= int(t.joint) < n_joints):
             raise ProjectiveError(f"trial {k}: joint {t.joint} outside 0..{n_joints - 1}")
         if not (np.isfinite(t.angle) and 1e-6 < abs(t.angle) < np.pi - 1e-6):
-            raise ProjectiveError(f"trial {k}: trial angle {t.angle} must be nonzero and < π")
+            raise ProjectiveError(
+                f"trial {k}: trial angle {t.angle!r} rad: |angle| must be in (1e-6, π - 1e-6)"
+            )
     return np.array(m1), np.array(m2), np.array(v1), np.array(v2)
 
 

@@ -158,6 +158,20 @@ CASES = [
         2,
         "task.goal.translation",
     ),
+    Case(
+        "set_tiny_trial_angles",
+        (
+            "identify",
+            "{roll}",
+            "--set",
+            "identification.trial_angles_deg=[1e-9, -1e-9]",
+            "--out",
+            "{tmp}/model.npz",
+        ),
+        2,
+        "identification.trial_angles_deg",
+        "0.001 <= |angle| < 90 deg",
+    ),  # fmt: skip
     Case("controller_empty", ("run", "{roll}", "--controller", "", *OUT), 2, "--controller"),
     Case(
         "duration_twice",
