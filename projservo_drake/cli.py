@@ -238,7 +238,8 @@ def cmd_benchmark(args) -> int:
         docs_dir=args.docs,
     )
     print(summary_table(rows))
-    print(f"results: {out / 'summary.md'}, {out / 'figures'}", file=sys.stderr)
+    written = [out / "summary.md"] + ([] if args.no_figures else [out / "figures"])
+    print(f"results: {', '.join(map(str, written))}", file=sys.stderr)
     return 0
 
 
