@@ -345,8 +345,27 @@ def noise_gate_px(floor_px: float, noise_px: float) -> float:
     return max(float(floor_px), NOISE_SIGMAS * max(float(noise_px), 0.0))
 
 
+def _stereo_arrays(P1, P2, m1, m2, valid=None):
+    """(P1, P2, m1, m2) as float arrays, or ProjectiveError naming the argument of a wrong shape
+    (the references' check; the kernels refuse such shapes by returning nothing, so a bad call
+    ends here on both paths)."""
+    P1, P2, m1, m2 = (np.asarray(x, float) for x in (P1, P2, m1, m2))
+    for name, P in (("P1", P1), ("P2", P2)):
+        if P.shape != (3, 4):
+            raise ProjectiveError(f"{name}: a camera must be (3, 4), got shape {P.shape}")
+    for name, m in (("m1", m1), ("m2", m2)):
+        if m.ndim != 2 or m.shape[0] != 2:
+            raise ProjectiveError(f"{name}: pixels must be (2, N), got shape {m.shape}")
+    if m1.shape != m2.shape:
+        raise ProjectiveError(f"m1, m2: the same N markers expected, got {m1.shape} and {m2.shape}")
+    if valid is not None and np.shape(valid) != (m1.shape[1],):
+        raise ProjectiveError(f"valid: ({m1.shape[1]},) expected, got shape {np.shape(valid)}")
+    return P1, P2, m1, m2
+
+
 def triangulate_linear_reference(P1, P2, m1, m2) -> tuple[np.ndarray, np.ndarray]:
     """:func:`triangulate_linear` by OpenCV's ``triangulatePoints`` and numpy (the reference)."""
+    P1, P2, m1, m2 = _stereo_arrays(P1, P2, m1, m2)
     X = cv2.triangulatePoints(P1, P2, m1, m2)
     x = np.concatenate((P1, P2)) @ X  # (6, N)
     X *= np.copysign(1.0 / np.sqrt(np.einsum("ik,ik->k", X, X)), x[2])
@@ -382,7 +401,7 @@ def reconstruct_points_reference(
     P1, P2, m1, m2, valid, t_capture: float, max_reprojection_px: float
 ) -> np.ndarray:
     """:func:`reconstruct_points` in numpy and OpenCV (systems/reconstruction.reconstruct's)."""
-    m1, m2 = np.asarray(m1, float), np.asarray(m2, float)
+    P1, P2, m1, m2 = _stereo_arrays(P1, P2, m1, m2, valid)
     N = m1.shape[1]
     out = np.full(5 * N + 1, np.nan)
     out[5 * N] = t_capture

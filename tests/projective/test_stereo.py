@@ -1,5 +1,7 @@
 """Uncalibrated stereo against the true cameras of the synthetic world."""
 
+import re
+
 import cv2
 import numpy as np
 import pytest
@@ -230,3 +232,57 @@ def test_fundamental_is_robust_to_mismatches(data):
     o2[:, bad] += rng.uniform(15, 40, size=(2, 20)) * rng.choice([-1, 1], size=(2, 20))
     F = estimate_fundamental(n1, o2)
     assert np.sqrt(np.mean(sampson(F, *exact) ** 2)) < 0.15
+
+
+def _two_views(N=8):
+    P1 = np.hstack([np.eye(3), np.zeros((3, 1))])
+    P2 = np.hstack([np.eye(3), [[-0.1], [0.0], [0.0]]])
+    rng = np.random.default_rng(3)
+    M = np.vstack([rng.uniform(-0.2, 0.2, (2, N)), np.full((1, N), 3.0), np.ones((1, N))])
+    x1, x2 = P1 @ M, P2 @ M
+    return P1, P2, x1[:2] / x1[2], x2[:2] / x2[2]
+
+
+@pytest.mark.parametrize(
+    "change, names",
+    [
+        (lambda P1, P2, m1, m2: (P1, P2, np.vstack([m1, m1[:1]]), m2), "m1: pixels must be (2, N)"),
+        (lambda P1, P2, m1, m2: (P1, P2, m1, m2[:, :5]), "m1, m2: the same N markers"),
+        (lambda P1, P2, m1, m2: (P1[:, :3], P2, m1, m2), "P1: a camera must be (3, 4)"),
+        (lambda P1, P2, m1, m2: (P1, P2, m1[:, 0], m2[:, 0]), "m1: pixels must be (2, N)"),
+    ],
+)
+def test_a_wrong_shape_names_the_argument_on_both_paths(change, names):
+    # (a probe found broadcast errors, OpenCV assertions, and 1-D pixels read as 2 points)
+    from projservo_drake.projective.stereo import (
+        reconstruct_points,
+        reconstruct_points_reference,
+        triangulate_linear,
+        triangulate_linear_reference,
+    )
+
+    args = change(*_two_views())
+    for f in (triangulate_linear, triangulate_linear_reference):
+        with pytest.raises(ProjectiveError, match=re.escape(names)):
+            f(*args)
+    for f in (reconstruct_points, reconstruct_points_reference):
+        with pytest.raises(ProjectiveError, match=re.escape(names)):
+            f(*args, np.ones(np.shape(args[2])[-1], bool), 0.0, 3.0)
+
+
+def test_a_valid_mask_of_another_length_and_lists_on_both_paths():
+    from projservo_drake.projective.stereo import (
+        reconstruct_points,
+        reconstruct_points_reference,
+        triangulate_linear,
+        triangulate_linear_reference,
+    )
+
+    P1, P2, m1, m2 = _two_views()
+    for f in (reconstruct_points, reconstruct_points_reference):
+        with pytest.raises(ProjectiveError, match=re.escape("valid: (8,) expected")):
+            f(P1, P2, m1, m2, np.ones(5, bool), 0.0, 3.0)
+    lists = [x.tolist() for x in (P1, P2, m1, m2)]
+    (Mk, rk), (Mr, rr) = triangulate_linear(*lists), triangulate_linear_reference(*lists)
+    np.testing.assert_allclose(Mk, Mr, rtol=1e-9, atol=1e-12)
+    assert rk.max() < 1e-9 and rr.max() < 1e-9
