@@ -20,6 +20,7 @@ import numpy as np
 
 from projservo_drake.projective import _jit
 from projservo_drake.projective._jit import c64 as _c64
+from projservo_drake.projective.stereo import ProjectiveError
 
 if _jit.ENABLED:
     from projservo_drake.projective import _kernels
@@ -107,7 +108,10 @@ class ProjectiveKinematics:
     def forward_and_operators_reference(self, q) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`forward_and_operators` in numpy (the reference of the compiled kernel)."""
         n = self.n
-        dq = (np.asarray(q, float) - self.q_home).tolist()
+        q = np.asarray(q, float)
+        if q.shape != self.q_home.shape:  # (the kernel's path ends here too on a wrong shape)
+            raise ProjectiveError(f"q: ({n},) joint values expected, got shape {q.shape}")
+        dq = (q - self.q_home).tolist()
         # exp(dq_j Ĥ_j) = I + α Ĥ_j + β Ĥ_j² and exp(-dq_j Ĥ_j)^T, (n, 2, 16) by one product.
         coef = []
         for x, prismatic in zip(dq, self._prismatic_list):

@@ -76,6 +76,7 @@ from projservo_drake.projective.mechanisms import (
     TRANSLATION,
     Mechanism,
 )
+from projservo_drake.projective.stereo import ProjectiveError
 
 if _jit.ENABLED:
     from projservo_drake.projective import _kernels
@@ -327,6 +328,25 @@ def _face_index(face) -> np.ndarray:
     return np.ascontiguousarray(f, dtype=np.int64)
 
 
+def _check_face(A, face, centre) -> None:
+    """ProjectiveError naming the argument when the face or the centre do not fit A (4, N):
+    the kernels refuse them too (bad input), so a call with them ends here on both paths."""
+    shape = np.shape(A)
+    if len(shape) != 2 or shape[0] != 4:
+        raise ProjectiveError(f"A: points must be (4, N), got shape {shape}")
+    N = shape[1]
+    f = np.asarray(face)
+    k = np.flatnonzero(f) if f.dtype == bool else f
+    if f.dtype == bool and f.shape != (N,):
+        raise ProjectiveError(f"face: a mask of the {N} markers expected, got shape {f.shape}")
+    if f.ndim != 1 or k.shape[0] < 3:
+        raise ProjectiveError(f"face: at least 3 marker indices expected, got {face!r}")
+    if f.dtype != bool and (f.dtype.kind not in "iu" or k.min() < -N or k.max() >= N):
+        raise ProjectiveError(f"face: marker indices in [0, {N}) expected, got {face!r}")
+    if centre is not None and not (-N <= centre < N):
+        raise ProjectiveError(f"centre: a marker index in [0, {N}) or None expected, got {centre}")
+
+
 def face_side(A: np.ndarray, face, a_inf, centre: int | None = None) -> FaceSide:
     """The face markers of ``A`` (4, N), their oriented plane and centre (see :func:`partition`).
 
@@ -339,6 +359,7 @@ def face_side(A: np.ndarray, face, a_inf, centre: int | None = None) -> FaceSide
 
 def face_side_reference(A: np.ndarray, face, a_inf, centre: int | None = None) -> FaceSide:
     """:func:`face_side` in numpy and Python floats (the reference of the kernel's face_side)."""
+    _check_face(A, face, centre)
     F = A[:, face]
     F = F / np.sqrt(np.einsum("ik,ik->k", F, F))
     p = _dsyev(F @ F.T)[1][:, 0].tolist()

@@ -175,3 +175,16 @@ def test_prismatic_joint_and_serialization():
     assert back.prismatic.tolist() == [False, True]
     with pytest.raises(ValueError):
         ProjectiveKinematics(ops, [0.0, 0.0, 0.0])
+
+
+def test_joint_values_of_a_wrong_shape_name_q_on_both_paths():
+    from projservo_drake.projective.kinematics import ProjectiveKinematics
+    from projservo_drake.projective.stereo import ProjectiveError
+
+    H = np.zeros((6, 4, 4))
+    H[:, 0, 1], H[:, 1, 0] = -1.0, 1.0
+    kin = ProjectiveKinematics(H_hat=H, q_home=np.zeros(6))
+    for q in (np.zeros(5), np.zeros((1, 6)), [[0.0] * 6]):
+        for f in (kin.forward_and_operators, kin.forward_and_operators_reference):
+            with pytest.raises(ProjectiveError, match=r"q: \(6,\) joint values expected"):
+                f(q)

@@ -338,3 +338,30 @@ def test_plane_at_infinity_is_the_frames(scene):
     ai = plane_at_infinity(scene.ops(scene.world.q_home))
     true = scene.H_PE.T @ np.array([0.0, 0.0, 0.0, 1.0])
     np.testing.assert_allclose(np.abs(ai @ true) / np.linalg.norm(true), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "face, centre, says",
+    [
+        ([0, 1, 2, 20], None, "face: marker indices in [0, 8)"),
+        ([0, 1], None, "face: at least 3 marker indices"),
+        ([0, 1, 2, 3], 20, "centre: a marker index in [0, 8)"),
+        (np.ones(5, bool), None, "face: a mask of the 8 markers"),
+    ],
+)
+def test_a_face_or_centre_that_does_not_fit_the_markers_names_it(face, centre, says):
+    # (IndexErrors deep in the reference before; the kernel refuses them and falls back to it)
+    import re
+
+    from projservo_drake.projective.partition import face_side, partition_reference
+    from projservo_drake.projective.stereo import ProjectiveError
+
+    A = np.vstack([np.random.default_rng(0).normal(size=(3, 8)), np.ones((1, 8))])
+    a_inf = np.array([0.0, 0.0, 0.0, 1.0])
+    with pytest.raises(ProjectiveError, match=re.escape(says)):
+        face_side(A, face, a_inf, centre)
+    ops = np.zeros((6, 4, 4))
+    P = np.hstack([np.eye(3), np.zeros((3, 1))])
+    for f in (partition, partition_reference):
+        with pytest.raises(ProjectiveError, match=re.escape(says)):
+            f(A, A, face=face, ops_q=ops, P1=P, P2=P, centre=centre, a_inf=a_inf)
