@@ -261,7 +261,16 @@ def identify(scenario: Scenario, *, progress: bool = False) -> ProjectiveArmMode
     try:
         return identify_arm(home=home, trials=trials, q_home=q_home)
     except ProjectiveError as e:
-        raise ScenarioError(f"identification: {e}") from None
+        hint = ""
+        if scenario.sensor.kind == "rendered" and "too few markers" in str(e):
+            # the geometry check passed (the markers are in both images): the detector did not
+            # find them, e.g. blobs of a few pixels on a small image or a short focal length
+            r = scenario.rig
+            hint = (
+                f" (the rendered sensor's detector found them too small or too few at "
+                f"{r.width}x{r.height} px, focal {r.focal_px:g} px: try a larger image or focal)"
+            )
+        raise ScenarioError(f"identification: {e}{hint}") from None
 
 
 def _warn(message: str) -> None:

@@ -47,6 +47,7 @@ def test_bad_input(case, tmp_path, capsys, monkeypatch):
     subs = {
         "bad": str(HERE),
         "roll": str(ROOT / "diagrams" / "roll180.yaml"),
+        "rendered": str(ROOT / "diagrams" / "roll180_rendered.yaml"),
         "tmp": str(tmp_path),
         "file": str(file),
         "ro": _unwritable(tmp_path) if any("{ro}" in a for a in case.argv) else "",

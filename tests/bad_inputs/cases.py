@@ -4,6 +4,7 @@ Used by ``tests/test_bad_inputs.py`` (in process, through ``projservo_drake.cli.
 ``survey.py`` (each case as a ``projservo`` subprocess, printing a table of exit codes).
 
 Placeholders in ``argv``: ``{bad}`` this folder, ``{roll}`` ``diagrams/roll180.yaml``,
+``{rendered}`` ``diagrams/roll180_rendered.yaml``,
 ``{tmp}`` a fresh temporary folder, ``{file}`` an existing regular file, ``{ro}`` a folder
 nobody may write in (``/sys`` for root on Linux, else a ``chmod 555`` folder).
 """
@@ -172,6 +173,26 @@ CASES = [
         "identification.trial_angles_deg",
         "0.001 <= |angle| < 90 deg",
     ),  # fmt: skip
+    # rendered markers too small for the detector: the line says so (the geometry is fine)
+    Case(
+        "rendered_markers_too_small",
+        (
+            "identify",
+            "{rendered}",
+            "--set",
+            "rig.width=160",
+            "--set",
+            "rig.height=120",
+            "--set",
+            "rig.focal_px=200",
+            "--quiet",
+            "--out",
+            "{tmp}/model.npz",
+        ),
+        2,
+        "identification",
+        "try a larger image or focal",
+    ),
     Case("controller_empty", ("run", "{roll}", "--controller", "", *OUT), 2, "--controller"),
     Case(
         "duration_twice",

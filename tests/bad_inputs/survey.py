@@ -44,6 +44,7 @@ def expand(case, tmp: Path) -> list[str]:
     subs = {
         "bad": str(HERE),
         "roll": str(ROOT / "diagrams" / "roll180.yaml"),
+        "rendered": str(ROOT / "diagrams" / "roll180_rendered.yaml"),
         "tmp": str(tmp),
         "file": str(file),
         "ro": unwritable_dir(tmp),
