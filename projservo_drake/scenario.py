@@ -727,10 +727,6 @@ def validate(s: Scenario) -> None:
         f"must be <= {MAX_NOISE_PX} (negative: the sensor's noise)",
     )
     _check_seed(i.seed, "identification.seed")
-    _check(isinstance(s.extend, list), "extend", "expected a list of package.module:function")
-    from projservo_drake.extensions import load_extensions
-
-    load_extensions(s.extend)  # importable callbacks of (builder, loop), each named extend[i]
     _check(
         _finite(i.move_s) and 0 < i.move_s <= MAX_MOVE_S,
         "identification.move_s",
@@ -834,6 +830,10 @@ def validate(s: Scenario) -> None:
         f"must be in [{MIN_PLANT_STEP_S:g}, 0.01] s",
     )
     _check(s.plant_step_s < 1.0 / se.rate_hz, "plant_step_s", "must be shorter than a sensor frame")
+    _check(isinstance(s.extend, list), "extend", "expected a list of package.module:function")
+    from projservo_drake.extensions import load_extensions
+
+    load_extensions(s.extend)  # importable callbacks of (builder, loop), each named extend[i]
 
 
 def reconstruction_of(s: Scenario) -> str:
