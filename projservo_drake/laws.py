@@ -366,6 +366,17 @@ def default_gains(name) -> dict:
     return dict(getattr(load_class(name), "default_gains", {}))
 
 
+def _installed(target: str) -> bool:
+    """Whether the top-level package of a ``package.module:Class`` target can be found."""
+    import importlib.util
+
+    top = target.partition(":")[0].partition(".")[0]
+    try:
+        return importlib.util.find_spec(top) is not None
+    except (ImportError, ValueError):
+        return False
+
+
 def _finite(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
@@ -384,14 +395,14 @@ def validate_controller(name, gains_by_law) -> None:
         raise ScenarioError("controller.gains: expected a mapping {law: {gain: value}}")
     for law, gains in gains_by_law.items():
         where = f"controller.gains.{law}"
-        try:
-            known = default_gains(law)
-        except ScenarioError as e:
-            detail = str(e).split(": ", 1)[-1]
-            absent = "cannot import the module" in detail and "ModuleNotFoundError" in detail
-            if not (absent and law != name and is_import_path(law)):
-                raise ScenarioError(f"{where}: {detail}") from None
+        if law != name and is_import_path(law) and not _installed(law):
             known = None  # a plugin not installed here, not the law that runs: values only
+        else:
+            try:
+                known = default_gains(law)
+            except ScenarioError as e:
+                detail = str(e).split(": ", 1)[-1]
+                raise ScenarioError(f"{where}: {detail}") from None
         if not isinstance(gains, dict):
             raise ScenarioError(f"{where}: expected a mapping {{gain: value}}")
         for k, v in gains.items():
