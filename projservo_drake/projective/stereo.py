@@ -365,7 +365,11 @@ def _stereo_arrays(P1, P2, m1, m2, valid=None):
 
 def triangulate_linear_reference(P1, P2, m1, m2) -> tuple[np.ndarray, np.ndarray]:
     """:func:`triangulate_linear` by OpenCV's ``triangulatePoints`` and numpy (the reference)."""
-    P1, P2, m1, m2 = _stereo_arrays(P1, P2, m1, m2)
+    return _triangulate_dlt(*_stereo_arrays(P1, P2, m1, m2))
+
+
+def _triangulate_dlt(P1, P2, m1, m2) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`triangulate_linear_reference` of arrays already checked."""
     X = cv2.triangulatePoints(P1, P2, m1, m2)
     x = np.concatenate((P1, P2)) @ X  # (6, N)
     X *= np.copysign(1.0 / np.sqrt(np.einsum("ik,ik->k", X, X)), x[2])
@@ -409,7 +413,7 @@ def reconstruct_points_reference(
     k = np.flatnonzero(np.asarray(valid, bool) & np.isfinite(m).all(axis=0))
     ok = np.zeros(N, bool)
     if k.shape[0]:
-        M, residual = triangulate_linear_reference(P1, P2, m[:2, k], m[2:, k])
+        M, residual = _triangulate_dlt(P1, P2, m[:2, k], m[2:, k])
         keep = residual <= max_reprojection_px  # also drops non-finite points
         k = k[keep]
         out[: 4 * N].reshape(N, 4)[k] = M.T[keep]
