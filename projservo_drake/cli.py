@@ -17,6 +17,12 @@ import sys
 from pathlib import Path
 
 from projservo_drake.errors import UserError
+from projservo_drake.interrupts import (
+    Terminated,
+    as_interruption,
+    command_line_handlers,
+    signals_received,
+)
 from projservo_drake.sweep.compare import FAIL_ON_HELP, cmd_compare
 from projservo_drake.sweep.runner import MAX_TASKS
 
@@ -570,25 +576,9 @@ def _one_line(text) -> str:
     return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in str(text))
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, handled as Ctrl-C is: the run is recorded ``interrupted`` with its log."""
-
-
-def _on_sigterm(signum, frame):
-    raise Terminated()
-
-
 def main(argv=None) -> int:
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
+    with command_line_handlers():  # SIGTERM is handled as Ctrl-C is (exit 143 against 130)
         return _main(argv)
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    try:
-        return _main(argv)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def _main(argv=None) -> int:
@@ -618,6 +608,10 @@ def _main(argv=None) -> int:
         )
         return 2
     except Exception as e:  # internal error: short message, traceback on demand
+        if signals_received():  # a signal garbled into another error (interrupts.py)
+            terminated = isinstance(as_interruption(e, 0), Terminated)
+            print(f"projservo: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
+            return 143 if terminated else 130
         if os.environ.get("PROJSERVO_DEBUG"):
             raise
         print(f"projservo: internal error: {type(e).__name__}: {_one_line(e)}", file=sys.stderr)

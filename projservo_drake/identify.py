@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from projservo_drake.errors import ScenarioError
+from projservo_drake.interrupts import deferred_signals
 from projservo_drake.projective.identification import (
     MIN_MARKERS,
     HomeObservation,
@@ -138,20 +139,19 @@ def collect_trials(scenario: Scenario, *, progress: bool = False):
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
     plant.SetPositions(plant.GetMyMutableContextFromRoot(ctx), q_home)
-    sim.Initialize()
     end = times[-1] + period
-    if progress:
-        from tqdm import tqdm
+    with deferred_signals(sim):
+        sim.Initialize()
+        if progress:
+            from tqdm import tqdm
 
-        with tqdm(total=len(captures), desc="trial motions", unit="pose") as bar:
-            done = 0
-            for tc, _, _ in captures:
-                sim.AdvanceTo(tc + 0.5 * period)
-                bar.update(1)
-                done += 1
+            with tqdm(total=len(captures), desc="trial motions", unit="pose") as bar:
+                for tc, _, _ in captures:
+                    sim.AdvanceTo(tc + 0.5 * period)
+                    bar.update(1)
+                sim.AdvanceTo(end)
+        else:
             sim.AdvanceTo(end)
-    else:
-        sim.AdvanceTo(end)
     olog = obs_log.FindLog(ctx)
     qlog = q_log.FindLog(ctx)
     N = world.tool.n_markers

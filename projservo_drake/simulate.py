@@ -24,6 +24,7 @@ from projservo_drake.analysis.metrics import (
     handover_metrics,
 )
 from projservo_drake.errors import ScenarioError, UserError
+from projservo_drake.interrupts import as_interruption, deferred_signals, signals_received
 from projservo_drake.logs import LogSchema, RunLog, atomic_write_bytes, save_log, write_json
 from projservo_drake.scenario import Scenario, dump_scenario, validate
 
@@ -125,6 +126,7 @@ def run_scenario(
     from projservo_drake.diagram import build_closed_loop
     from projservo_drake.identify import projective_model_for
 
+    signals_before = signals_received()
     _compile_kernels_for_later_runs()
     out = prepare_out_dir(out_dir) if out_dir is not None else None
     law = controller if isinstance(controller, str) else scenario.controller.name
@@ -159,9 +161,12 @@ def run_scenario(
             save_images=save_images,
         )
     except BaseException as e:
+        failed = as_interruption(e, signals_before)
         if out is not None:
-            _record_failure(out, scenario.name, law, e)
-        raise
+            _record_failure(out, scenario.name, law, failed)
+        if failed is e:
+            raise
+        raise failed from e
     law = loop.law_name
     view = None
     if meshcat is not None:
@@ -177,10 +182,11 @@ def run_scenario(
     failed = None
     t_wall = time.perf_counter()
     try:
-        simulator.Initialize()
-        _advance(simulator, scenario.duration_s, progress)
+        with deferred_signals(simulator):  # Ctrl-C, SIGTERM: at the end of a step
+            simulator.Initialize()
+            _advance(simulator, scenario.duration_s, progress)
     except BaseException as e:  # keep the log, report, re-raise below (Ctrl-C too)
-        failed = _explained(e)
+        failed = as_interruption(_explained(e), signals_before)
     wall = time.perf_counter() - t_wall
     metrics, log = collect(loop, context, wall_time_s=wall, failed=failed)
     if projective_model is not None:
