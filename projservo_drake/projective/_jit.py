@@ -53,6 +53,7 @@ def kernel(**options):
     import numba
 
     fast_flag_equality()
+    memoized_call_types()
     return numba.njit(cache=True, **options)
 
 
@@ -119,6 +120,61 @@ def fast_flag_equality() -> bool:
     __eq__._projservo_shortcut = True
     __eq__.numba_eq = numba_eq
     cls.__eq__ = __eq__
+    return True
+
+
+def memoized_call_types() -> bool:
+    """A memo in front of numba's resolution of a builtin function's call type (once a process).
+
+    numba types every operation of a kernel (``a[i, j]``, ``x * y``, ``np.empty(n)``) by asking
+    the operation's function type (``numba.core.types.BaseFunction.get_call_type``) for the
+    signature that fits the argument types. That tries the function's typing templates one by
+    one (seven that do not apply before the array subscript's), with literal and non-literal
+    arguments, each behind its own cache, and lowering asks once more: about 9 000 questions
+    with about 500 distinct answers per cold compile of the kernels, 8-10 % of its time
+    (issue 18, paired runs). The memo keeps each answer under the question numba's template
+    caches are keyed by: the function type, the typing context, the argument types and the
+    compile flags in force (``ConfigStack``), with numba's one side effect, the implementation
+    that lowering then looks up (``_impl_keys``: an ``@overload``'s is compiled per set of flags,
+    and the last question asked decides which one a kernel links); keyword arguments,
+    unhashable arguments and failures go to numba every time. A function that gains a template (a new ``@overload``) is
+    a new function type, hence new questions. The answer is numba's
+    (tests/projective/test_jit_flags.py), for every numba user of the process. Returns whether
+    the memo is in place (False, and nothing changed, if numba has not the expected form)."""
+    from numba.core import targetconfig
+    from numba.core.types import functions
+
+    cls = functions.BaseFunction
+    if getattr(cls.get_call_type, "_projservo_memo", None) is not None:
+        return True
+    top = getattr(getattr(targetconfig, "ConfigStack", None), "top_or_none", None)
+    if top is None or "get_call_type" not in vars(cls):
+        return False
+    numba_get_call_type = cls.get_call_type
+    memo = {}
+
+    def get_call_type(self, context, args, kws):
+        if kws:
+            return numba_get_call_type(self, context, args, kws)
+        key = (self, context, args, top())
+        try:
+            hit = memo.get(key)
+        except TypeError:  # an argument type that cannot be hashed
+            return numba_get_call_type(self, context, args, kws)
+        if hit is not None:
+            sig, impl = hit
+            # numba's side effect, which lowering reads: the implementation for these
+            # argument types (an @overload's is the one compiled under these flags)
+            self._impl_keys[sig.args] = impl
+            return sig
+        sig = numba_get_call_type(self, context, args, kws)
+        if sig is not None and sig.args in self._impl_keys:
+            memo[key] = (sig, self._impl_keys[sig.args])
+        return sig
+
+    get_call_type._projservo_memo = memo
+    get_call_type.numba_get_call_type = numba_get_call_type
+    cls.get_call_type = get_call_type
     return True
 
 

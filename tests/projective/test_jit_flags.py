@@ -5,6 +5,7 @@ random pairs of compile flags, with options set to their defaults explicitly, to
 that are other objects, and to different values, must compare as numba compares them.
 """
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -91,3 +92,69 @@ def test_a_class_with_a_getter_of_its_own_goes_to_numbas_comparison():
     a, b = Always(), Always()
     a._values["nrt"] = False  # set behind the property's back: only numba's __eq__ sees True
     assert (a == b) is _NUMBA_EQ(a, b) is True
+
+
+# --- _jit.memoized_call_types ---------------------------------------------------------------
+
+
+def _checked_compiles(sources):
+    """Compiles each ``(source, error_model)`` (a fresh njit function, no cache) with a check in
+    front of the memo: every question's memo answer (signature, and the implementation that
+    lowering will look up) against numba's own. Returns (questions, mismatches)."""
+    from numba.core.types import functions
+
+    assert _jit.memoized_call_types()
+    memo_get = functions.BaseFunction.get_call_type
+    numba_get = memo_get.numba_get_call_type
+    asked, wrong = [0], []
+
+    def checking(self, context, args, kws):
+        sig = memo_get(self, context, args, kws)
+        if sig is not None and not kws:
+            impl = self._impl_keys.get(sig.args)
+            again = numba_get(self, context, args, kws)
+            asked[0] += 1
+            if again != sig or self._impl_keys.get(again.args) is not impl:
+                wrong.append((str(self), args))
+        return sig
+
+    checking._projservo_memo = memo_get._projservo_memo  # (so that it is not wrapped again)
+    functions.BaseFunction.get_call_type = checking
+    try:
+        for k, (src, error_model) in enumerate(sources):
+            scope = {"np": np}
+            exec(src.replace("def f", f"def f{k}"), scope)
+            fn = numba.njit(error_model=error_model, cache=False)(scope[f"f{k}"])
+            fn(np.arange(6.0).reshape(2, 3), 2)
+    finally:
+        functions.BaseFunction.get_call_type = memo_get
+    return asked[0], wrong
+
+
+_SOURCE = """
+def f(A, n):
+    out = np.empty((n, 3))
+    s = 0.0
+    for i in range(n):
+        for j in range(3):
+            out[i, j] = A[i % 2, j] * 2.0 - A[0, j] / (j + 1)
+            s += out[i, j]
+    return s
+"""
+
+
+def test_the_memo_gives_numbas_answer_under_each_set_of_flags():
+    # The same operations under both error models, twice each: the second of each asks the
+    # memo what the first asked numba, and np.empty's overload is compiled per error model.
+    sources = [(_SOURCE, m) for m in ("python", "numpy", "python", "numpy")]
+    asked, wrong = _checked_compiles(sources)
+    assert asked > 50 and wrong == []
+
+
+def test_the_memo_is_in_place_once_and_keeps_numbas_function():
+    from numba.core.types import functions
+
+    assert _jit.memoized_call_types()
+    f = functions.BaseFunction.get_call_type
+    assert _jit.memoized_call_types() and functions.BaseFunction.get_call_type is f
+    assert f.numba_get_call_type is not f and not hasattr(f.numba_get_call_type, "_projservo_memo")
