@@ -57,9 +57,12 @@ def _dispatchers():
 
 def cache_complete() -> bool:
     """Whether numba's cache holds a fresh entry of every kernel (an index whose source stamp
-    matches the source); False when that cannot be told."""
+    matches the source; the helpers compiled for linking only are not cached); False when that
+    cannot be told."""
+    from projservo_drake.projective import _jit
+
     try:
-        kernels = list(_dispatchers())
+        kernels = [d for d in _dispatchers() if d.py_func not in _jit._LINK_ONLY]
         return bool(kernels) and all(d._cache._cache_file._load_index() for d in kernels)
     except Exception:  # noqa: BLE001  (numba's private layout: not complete)
         return False

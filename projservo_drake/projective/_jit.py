@@ -49,12 +49,93 @@ def reference_path():
 
 
 def kernel(**options):
-    """``numba.njit(cache=True, **options)``: the decorator of every kernel."""
+    """``numba.njit(cache=True, **options)``: the decorator of every kernel.
+
+    A helper (``no_cpython_wrapper``: called by kernels only) is compiled into LLVM IR for its
+    callers to link and is neither code-generated on its own nor cached
+    (:func:`link_only_helpers`)."""
     import numba
 
     fast_flag_equality()
     memoized_call_types()
+    if options.get("no_cpython_wrapper") and link_only_helpers():
+        jit = numba.njit(cache=False, **options)
+
+        def helper(fn):
+            _LINK_ONLY.add(fn)
+            return jit(fn)
+
+        return helper
     return numba.njit(cache=True, **options)
+
+
+#: The Python functions of the helpers whose libraries are link-only (kernel()).
+_LINK_ONLY: set = set()
+
+
+def link_only_helpers() -> bool:
+    """Helpers compiled for linking only (once a process; issue 18).
+
+    numba finalizes every function it compiles: it optimizes the function's LLVM module, then
+    generates its machine code. A helper's machine code is never run: every kernel that calls
+    it links the helper's optimized IR into its own module and generates code for the whole
+    (which is what runs, and what the kernel's cache entry holds). The helpers of this package
+    (:data:`_LINK_ONLY`) therefore get a library that stops after the optimization (only its
+    environment variable goes to the execution engine, where numba sets it), and are not
+    cached (a cache entry needs the machine code): about 4 % of a cold compile, paired runs.
+    The IR a kernel links is then the helper's optimized IR as it is; numba would link it as
+    the code generator left it after its own pass over it (address sinking, which changes no
+    arithmetic). The results are the same bit for bit: tests/projective/test_jit_flags.py
+    compares the two on random inputs, and roll180's logs on both arm kinds did not change.
+    Other numba functions of the process are compiled as numba does. Returns whether this is
+    in place (False, and nothing changed, if numba has not the expected form)."""
+    from numba.core import codegen, typed_passes
+
+    lowering = typed_passes.BaseNativeLowering
+    if getattr(lowering.run_pass, "_projservo_link_only", False):
+        return True
+    library = getattr(codegen, "JITCodeLibrary", None)
+    needed = ("_finalize_final_module", "_finalize_dynamic_globals", "_verify_declare_only_symbols")
+    if library is None or not all(callable(getattr(library, n, None)) for n in needed):
+        return False
+
+    import llvmlite.binding as ll
+
+    class LinkOnlyLibrary(library):
+        """A JITCodeLibrary whose final module is optimized and verified, and not added to the
+        execution engine: only its environment variables are (numba sets the function's
+        environment there, and the kernels that link it refer to it), as numba declares them."""
+
+        def _finalize_final_module(self):
+            self._finalize_dynamic_globals()
+            self._verify_declare_only_symbols()
+            env = [
+                f'@"{gv.name}" = common local_unnamed_addr global ptr null'
+                for gv in self._final_module.global_variables
+                if gv.name.startswith("_ZN08NumbaEnv") and not gv.is_declaration
+            ]
+            if env:
+                module = ll.parse_assembly("\n".join(env))
+                module.triple = self._final_module.triple
+                module.data_layout = self._final_module.data_layout
+                self._codegen._add_module(module)
+                self._codegen._engine.finalize_object()
+            self._finalized = True
+
+    numba_run_pass = lowering.run_pass
+
+    def run_pass(self, state):
+        if state.library is None and state.func_id.func in _LINK_ONLY:
+            lib = state.targetctx.codegen().create_library(state.func_id.func_qualname)
+            if type(lib) is library:  # (the CPU target's; any other is left as it is)
+                lib.__class__ = LinkOnlyLibrary
+                state.library = lib
+        return numba_run_pass(self, state)
+
+    run_pass._projservo_link_only = True
+    run_pass.numba_run_pass = numba_run_pass
+    lowering.run_pass = run_pass
+    return True
 
 
 def fast_flag_equality() -> bool:
@@ -137,8 +218,8 @@ def memoized_call_types() -> bool:
     compile flags in force (``ConfigStack``), with numba's one side effect, the implementation
     that lowering then looks up (``_impl_keys``: an ``@overload``'s is compiled per set of flags,
     and the last question asked decides which one a kernel links); keyword arguments,
-    unhashable arguments and failures go to numba every time. A function that gains a template (a new ``@overload``) is
-    a new function type, hence new questions. The answer is numba's
+    unhashable arguments and failures go to numba every time. A function that gains a template
+    (a new ``@overload``) is a new function type, hence new questions. The answer is numba's
     (tests/projective/test_jit_flags.py), for every numba user of the process. Returns whether
     the memo is in place (False, and nothing changed, if numba has not the expected form)."""
     from numba.core import targetconfig

@@ -158,3 +158,75 @@ def test_the_memo_is_in_place_once_and_keeps_numbas_function():
     f = functions.BaseFunction.get_call_type
     assert _jit.memoized_call_types() and functions.BaseFunction.get_call_type is f
     assert f.numba_get_call_type is not f and not hasattr(f.numba_get_call_type, "_projservo_memo")
+
+
+# --- _jit.link_only_helpers -----------------------------------------------------------------
+
+_INNER = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+
+
+def _pair(link_only: bool):
+    """A helper and a kernel calling it; the helper through _jit.kernel (link-only) or plain
+    numba (code-generated on its own, as numba does)."""
+    if link_only:
+        deco = _jit.kernel(error_model="python", **_INNER)
+    else:
+        deco = numba.njit(error_model="python", cache=False, **_INNER)
+
+    def helper(x, out):  # sums, products and a division that raises on zero (python model)
+        s = 0.0
+        for i in range(x.shape[0]):
+            out[i] = x[i] * x[i] - 0.5 * x[i]
+            s += out[i]
+        return s / x[0]
+
+    helper = deco(helper)
+
+    @numba.njit(error_model="python", cache=False, no_cfunc_wrapper=True)
+    def kernel(x):
+        out = np.empty(x.shape[0])
+        return helper(x, out), out
+
+    return helper, kernel
+
+
+def test_a_helper_is_linked_only_and_its_kernel_gives_numbas_results_bit_for_bit():
+    from numba.core import codegen
+
+    assert _jit.link_only_helpers()
+    helper, kernel = _pair(True)
+    plain_helper, plain = _pair(False)
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        x = rng.normal(size=int(rng.integers(1, 9))) * 10.0 ** rng.integers(-3, 4)
+        (s, out), (s0, out0) = kernel(x), plain(x)
+        assert s == s0 and np.array_equal(out, out0)
+    lib = helper.overloads[helper.signatures[0]].library
+    assert type(lib).__name__ == "LinkOnlyLibrary" and isinstance(lib, codegen.JITCodeLibrary)
+    assert type(plain_helper.overloads[plain_helper.signatures[0]].library).__name__ != (
+        "LinkOnlyLibrary"
+    )
+    assert helper.py_func in _jit._LINK_ONLY and type(helper._cache).__name__ == "NullCache"
+    # The helper's error path (its environment, its exception) works inside the kernel.
+    with pytest.raises(ZeroDivisionError):
+        kernel(np.array([0.0, 1.0]))
+
+
+def test_link_only_is_in_place_once_and_leaves_other_functions_alone():
+    from numba.core import typed_passes
+
+    assert _jit.link_only_helpers()
+    run_pass = typed_passes.BaseNativeLowering.run_pass
+    assert _jit.link_only_helpers() and typed_passes.BaseNativeLowering.run_pass is run_pass
+
+    @numba.njit(cache=False, **_INNER)
+    def not_ours(x):
+        return x + 1.0
+
+    @numba.njit(cache=False)
+    def caller(x):
+        return not_ours(x)
+
+    assert caller(1.0) == 2.0
+    lib = not_ours.overloads[not_ours.signatures[0]].library
+    assert type(lib).__name__ != "LinkOnlyLibrary"
