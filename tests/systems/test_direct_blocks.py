@@ -228,6 +228,7 @@ def test_the_blocks_speed_limit_is_limit_speeds_result(bench, qdot, limit_deg):
     s, _, _, setup, _ = bench
     block = _block(DirectTwo, setup, s, joint_speed_limit_deg_s=limit_deg)
     x = np.array(qdot)
-    got = block.limit_speed(x)
-    want = limit_speed(x, block._v_max)
+    with np.errstate(over="ignore", invalid="ignore"):  # inf / inf: numpy warns, both agree
+        got = block.limit_speed(x)
+        want = limit_speed(x, block._v_max)
     np.testing.assert_array_equal(got, want)
