@@ -49,8 +49,11 @@ def stacked_pinv_law(J: np.ndarray, e: np.ndarray, gain: float) -> np.ndarray:
 
 
 def blockwise_pinv_law(blocks, gain: float) -> np.ndarray:
-    """Mean of monocular laws: -gain/k sum_c pinv(J_c) e_c over [(J_c, e_c)]."""
+    """Mean of monocular laws: -gain/k sum_c pinv(J_c) e_c over [(J_c, e_c)], the blocks with
+    rows (k of them). ValueError when no block has a row (no camera sees a marker)."""
     blocks = [(J, e) for J, e in blocks if len(e)]
+    if not blocks:
+        raise ValueError("blockwise_pinv_law: no block has a row (no camera sees a marker)")
     return -gain * np.mean([pinv_solve(J, e) for J, e in blocks], axis=0)
 
 

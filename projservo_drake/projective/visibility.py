@@ -44,6 +44,7 @@ from projservo_drake.projective._floats import dot as _dot
 from projservo_drake.projective._floats import mat_vec as _mat_vec
 from projservo_drake.projective._floats import vec_mat as _vec_mat
 from projservo_drake.projective._jit import c64 as _c64
+from projservo_drake.projective.stereo import ProjectiveError
 
 if _jit.ENABLED:
     from projservo_drake.projective import _kernels
@@ -199,6 +200,18 @@ class FusedRotationThresholds:
         return bool(theta_s < self.theta_s0 and theta_s < self.theta_s0_translated)
 
 
+def _checked_margin(margin) -> float:
+    """margin as a float in [0, 1), else ProjectiveError (a side kept above 100 % or more of
+    itself, or below 0, has no threshold)."""
+    try:
+        m = float(margin)
+    except (TypeError, ValueError):
+        raise ProjectiveError(f"margin: expected a number in [0, 1), got {margin!r}") from None
+    if not 0.0 <= m < 1.0:
+        raise ProjectiveError(f"margin: must be in [0, 1), got {margin!r}")
+    return m
+
+
 def fused_rotation_thresholds(
     partition, Hs: np.ndarray, optical_centres, *, margin: float = 0.0
 ) -> FusedRotationThresholds:
@@ -207,8 +220,10 @@ def fused_rotation_thresholds(
     margin: in [0, 1), the fraction of the present side ``|a @ O_k|`` that the side must keep
     along the rotation (0: only the sign counts). Both thresholds clear θs: every simultaneous
     progress of the translation and the fused rotation keeps the side above the margin (module
-    docstring). optical_centres: sequence of (4,).
+    docstring). optical_centres: sequence of (4,). Raises ProjectiveError for a margin outside
+    [0, 1).
     """
+    margin = _checked_margin(margin)
     if _jit.ENABLED:
         O = centres_array(optical_centres)
         if O.ndim == 2 and O.shape[0] > 0 and O.shape[1] == 4:
@@ -233,6 +248,7 @@ def fused_rotation_thresholds_reference(
     partition, Hs: np.ndarray, optical_centres, *, margin: float = 0.0
 ) -> FusedRotationThresholds:
     """:func:`fused_rotation_thresholds` on Python floats (the reference of the kernel)."""
+    margin = _checked_margin(margin)
     a = partition.face_plane.tolist()
     H = np.asarray(Hs, float).ravel().tolist()
     Ht = partition.translation.H_hat.ravel().tolist()

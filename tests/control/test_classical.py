@@ -66,3 +66,17 @@ def test_euclidean_triangulation_inverts_projectpoints():
     m2, _ = cv2.projectPoints(X.T, cv2.Rodrigues(R2)[0], t2, K, None)
     X_est = euclidean_triangulate(P1, P2, m1[:, 0].T, m2[:, 0].T)
     np.testing.assert_allclose(X_est, X, atol=1e-9)
+
+
+def test_blockwise_without_a_row_is_an_error_not_a_nan():
+    import pytest
+
+    J = np.ones((2, 6))
+    empty = (np.zeros((0, 6)), np.zeros(0))
+    with pytest.raises(ValueError, match="no block has a row"):
+        blockwise_pinv_law([empty, empty], 0.5)
+    with pytest.raises(ValueError, match="no block has a row"):
+        blockwise_pinv_law([], 0.5)
+    # One camera's rows only: that camera's monocular law (the empty block is left out).
+    one = blockwise_pinv_law([(J, np.array([1.0, 2.0])), empty], 0.5)
+    np.testing.assert_allclose(one, -0.5 * np.linalg.pinv(J) @ np.array([1.0, 2.0]), atol=1e-12)

@@ -169,3 +169,19 @@ def test_edge_cases_never_give_nan():
     Hx[1, 2], Hx[2, 1] = -1.0, 1.0
     assert fused_rotation_threshold(a, Hx, O, 1.0) == pytest.approx(np.arccos(1.0 / 3.0))
     assert fused_rotation_threshold(a, Hx, O, 1.0, level=0.5) == pytest.approx(np.arccos(0.5))
+
+
+@pytest.mark.parametrize("margin", [-0.1, 1.0, 2.5, float("nan"), float("inf"), "x", None])
+def test_a_margin_outside_0_1_is_refused_on_both_paths(scene, margin):
+    from projservo_drake.projective import _jit
+    from projservo_drake.projective.stereo import ProjectiveError
+    from projservo_drake.projective.visibility import fused_rotation_thresholds_reference
+
+    p, Hs, _ = grazing_partition(scene)
+    for f in (fused_rotation_thresholds, fused_rotation_thresholds_reference):
+        with pytest.raises(ProjectiveError, match="margin"):
+            f(p, Hs, (scene.O1, scene.O2), margin=margin)
+    with _jit.reference_path(), pytest.raises(ProjectiveError, match="margin"):
+        fused_rotation_thresholds(p, Hs, (scene.O1, scene.O2), margin=margin)
+    ok = fused_rotation_thresholds(p, Hs, (scene.O1, scene.O2), margin=0.999)
+    assert np.all(np.isfinite(ok.levels))
