@@ -201,14 +201,14 @@ class FusedRotationThresholds:
 
 
 def _checked_margin(margin) -> float:
-    """margin as a float in [0, 1), else ProjectiveError (a side kept above 100 % or more of
-    itself, or below 0, has no threshold)."""
+    """margin as a finite float >= 0, else ProjectiveError (a negative level would let the face
+    pass through a camera; 1 or more keeps no rotation: the level is the present side)."""
     try:
         m = float(margin)
     except (TypeError, ValueError):
         raise ProjectiveError(f"margin: expected a number in [0, 1), got {margin!r}") from None
-    if not 0.0 <= m < 1.0:
-        raise ProjectiveError(f"margin: must be in [0, 1), got {margin!r}")
+    if not (0.0 <= m < math.inf):
+        raise ProjectiveError(f"margin: must be a finite number >= 0 (in [0, 1)), got {margin!r}")
     return m
 
 
@@ -220,8 +220,8 @@ def fused_rotation_thresholds(
     margin: in [0, 1), the fraction of the present side ``|a @ O_k|`` that the side must keep
     along the rotation (0: only the sign counts). Both thresholds clear θs: every simultaneous
     progress of the translation and the fused rotation keeps the side above the margin (module
-    docstring). optical_centres: sequence of (4,). Raises ProjectiveError for a margin outside
-    [0, 1).
+    docstring). optical_centres: sequence of (4,). Raises ProjectiveError for a negative or
+    non-finite margin.
     """
     margin = _checked_margin(margin)
     if _jit.ENABLED:

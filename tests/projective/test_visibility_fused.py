@@ -171,8 +171,8 @@ def test_edge_cases_never_give_nan():
     assert fused_rotation_threshold(a, Hx, O, 1.0, level=0.5) == pytest.approx(np.arccos(0.5))
 
 
-@pytest.mark.parametrize("margin", [-0.1, 1.0, 2.5, float("nan"), float("inf"), "x", None])
-def test_a_margin_outside_0_1_is_refused_on_both_paths(scene, margin):
+@pytest.mark.parametrize("margin", [-0.1, -1e-300, float("nan"), float("inf"), "x", None])
+def test_a_negative_or_non_finite_margin_is_refused_on_both_paths(scene, margin):
     from projservo_drake.projective import _jit
     from projservo_drake.projective.stereo import ProjectiveError
     from projservo_drake.projective.visibility import fused_rotation_thresholds_reference
@@ -183,5 +183,7 @@ def test_a_margin_outside_0_1_is_refused_on_both_paths(scene, margin):
             f(p, Hs, (scene.O1, scene.O2), margin=margin)
     with _jit.reference_path(), pytest.raises(ProjectiveError, match="margin"):
         fused_rotation_thresholds(p, Hs, (scene.O1, scene.O2), margin=margin)
-    ok = fused_rotation_thresholds(p, Hs, (scene.O1, scene.O2), margin=0.999)
-    assert np.all(np.isfinite(ok.levels))
+    for m in (0.999, 1.0, 2.5):  # 1 or more: the level is the present side, nothing clears
+        ok = fused_rotation_thresholds(p, Hs, (scene.O1, scene.O2), margin=m)
+        assert np.all(np.isfinite(ok.levels))
+        assert m < 1.0 or not ok.clears(1e-3)
