@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from projservo_drake.projective._jit import kernel
-from projservo_drake.projective._kernels import _I0, _NP, _NP_IN, _TRUE, _pymax, _pymin
+from projservo_drake.projective._kernels import _I0, _NP, _NP_IN, _TRUE, _local1, _pymax, _pymin
 
 # Components whose rate is held at 0, by FusedBranch code: ROTATION_FIRST holds τ,
 # TRANSLATION_FIRST holds θr (control.direct.direct_two).
@@ -85,8 +85,8 @@ def image_gap(P1, P2, A, At, use):
             continue
         for cam in range(2):
             P = P1 if cam == 0 else P2
-            x = np.empty(3)
-            y = np.empty(3)
+            x = _local1(3)
+            y = _local1(3)
             for r in range(3):
                 xr = yr = 0.0  # the sums in the same order, as loops: fewer subscripts to compile
                 for c in range(4):
@@ -146,8 +146,8 @@ def truth_sample(X_WT, p, uv, depth, state, command, status, goal_p, goal_px, X_
             y[i] = e if e <= 1.7976931348623157e308 else 1e6  # NaN and inf: 1e6
             i += 1
     # The face frame X_WT X_TF: its z axis (the normal) and origin (the centre).
-    nz = np.empty(3)
-    ce = np.empty(3)
+    nz = _local1(3)
+    ce = _local1(3)
     for r in range(3):
         nz[r] = X_WT[r, 0] * X_TF[0, 2] + X_WT[r, 1] * X_TF[1, 2] + X_WT[r, 2] * X_TF[2, 2]
         nz[r] += X_WT[r, 3] * X_TF[3, 2]

@@ -61,7 +61,11 @@ No Drake import; nothing here is public API.
 import math
 
 import numpy as np
+from numba import types
+from numba.core import cgutils
 from numba.core.errors import TypingError  # noqa: F401  (raised for arguments of a wrong type)
+from numba.extending import intrinsic
+from numba.np.arrayobj import make_array, populate_array
 
 from projservo_drake.projective._jit import kernel
 
@@ -89,6 +93,73 @@ _I1M = np.int64(-1)
 _TRUE = np.bool_(True)
 _FALSE = np.bool_(False)
 _TWO_PI = 2.0 * math.pi
+
+
+# --- scratch arrays on the stack ---------------------------------------------------------------
+# ``np.empty`` of a fixed shape costs a heap allocation and its release (about 30 ns each, about
+# 90 a frame in the partition's kernel alone, issue 18). A scratch array that stays in its
+# function (not returned, not aliased: every helper here writes into the arrays it is given and
+# returns none of them) is taken from the function's stack frame instead: ``_local1(4)``,
+# ``_local2(4, 4)``, ``_local3(3, 4, 4)`` are ``np.empty`` of those shapes (float64, C order,
+# uninitialized) with the same numba type, so the helpers they are passed to are compiled once
+# for both. The shape must be integer literals. (A kernel of control/_kernels.py that uses them
+# is not recompiled by numba when only these change: clear numba's cache then.)
+
+
+def _stack_array(shape):
+    """The signature's return type and the codegen of a (shape) float64 array on the stack."""
+    arrty = types.Array(types.float64, len(shape), "C")
+
+    def codegen(context, builder, signature, args):
+        size = 1
+        for d in shape:
+            size *= d
+        data = cgutils.alloca_once(builder, context.get_value_type(types.float64), size=size)
+        strides, step = [], 8
+        for d in reversed(shape):
+            strides.insert(0, step)
+            step *= d
+        ary = make_array(arrty)(context, builder)
+        intp = [context.get_constant(types.intp, v) for v in (*shape, *strides, 8)]
+        populate_array(ary, data=data, shape=intp[: len(shape)], strides=intp[len(shape) : -1],
+                       itemsize=intp[-1], meminfo=None)  # fmt: skip
+        return ary._getvalue()
+
+    return arrty, codegen
+
+
+def _dims(*dims):
+    """The literal values of integer-literal types, all > 0; None otherwise."""
+    if all(isinstance(d, types.IntegerLiteral) and d.literal_value > 0 for d in dims):
+        return tuple(d.literal_value for d in dims)
+    return None
+
+
+@intrinsic(prefer_literal=True)
+def _local1(typingctx, a):
+    shape = _dims(a)
+    if shape is not None:
+        arrty, codegen = _stack_array(shape)
+        return arrty(a), codegen
+    return None
+
+
+@intrinsic(prefer_literal=True)
+def _local2(typingctx, a, b):
+    shape = _dims(a, b)
+    if shape is not None:
+        arrty, codegen = _stack_array(shape)
+        return arrty(a, b), codegen
+    return None
+
+
+@intrinsic(prefer_literal=True)
+def _local3(typingctx, a, b, c):
+    shape = _dims(a, b, c)
+    if shape is not None:
+        arrty, codegen = _stack_array(shape)
+        return arrty(a, b, c), codegen
+    return None
 
 
 # --- scalar and 4-vector helpers ------------------------------------------------------------
@@ -532,7 +603,7 @@ def _null_vector(A, LU, v):
     u01, u02, u03, u12, u13, u23 = LU[0, 1], LU[0, 2], LU[0, 3], LU[1, 2], LU[1, 3], LU[2, 3]
     l10, l20, l30, l21, l31, l32 = LU[1, 0], LU[2, 0], LU[3, 0], LU[2, 1], LU[3, 1], LU[3, 2]
     p0, p1, p2, p3 = piv[0], piv[1], piv[2], piv[3]
-    b = np.empty(4)
+    b = _local1(4)
     b[0], b[1], b[2], b[3] = 0.5, -0.3, 0.7, 0.4
     for r in range(4):
         v[r] = b[r]
@@ -628,9 +699,9 @@ def triangulate(P1, P2, m1, m2, valid, max_px, t_capture, packed):
     if not shapes:
         return np.empty(0)  # the caller runs the reference
     out = np.empty(5 * N + 1)
-    X = np.empty((4, 1))
-    A, G, V = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
-    w, v, x1, x2 = np.empty(4), np.empty(4), np.empty(3), np.empty(3)
+    X = _local2(4, 1)
+    A, G, V = _local2(4, 4), _local2(4, 4), _local2(4, 4)
+    w, v, x1, x2 = _local1(4), _local1(4), _local1(3), _local1(3)
     for k in range(N):
         u1, v1, u2, v2 = m1[0, k], m1[1, k], m2[0, k], m2[1, k]
         if not packed:
@@ -669,8 +740,8 @@ def forward_and_operators(q, q_home, H_hat, H_hat2, prismatic):
     Gi = np.empty((4, 4))
     _eye(G)
     _eye(Gi)
-    E = np.empty((4, 4))
-    Ei = np.empty((4, 4))
+    E = _local2(4, 4)
+    Ei = _local2(4, 4)
     T = np.empty((4, 4))
     T2 = np.empty((4, 4))
     for j in range(n):
@@ -732,7 +803,7 @@ def image_jacobians(P, M, J):
     N = M.shape[1]
     n = J.shape[2]
     rows = np.empty((2 * N, n))
-    Mk = np.empty(4)
+    Mk = _local1(4)
     for k in range(N):
         for r in range(4):
             Mk[r] = M[r, k]
@@ -768,8 +839,8 @@ def stacked_image_rows(H_bar, ops_q, M_home, P1, P2, m1, m2, g1, g2, use1, use2)
             K += 1
     J = np.empty((2 * K, n))
     e = np.empty(2 * K)
-    Mh = np.empty(4)
-    M = np.empty(4)
+    Mh = _local1(4)
+    M = _local1(4)
     JM = np.empty((4, n))
     row = _I0  # not a literal: see image_jacobians
     for cam in range(2):
@@ -812,11 +883,11 @@ def prediction_gate(P1, P2, A, H_bar, M_home, use, gate2):
     shapes = shapes and P1.shape[0] == 3 and P1.shape[1] == 4 and P2.shape[0] == 3
     if not (shapes and P2.shape[1] == 4):
         return out, False
-    X = np.empty(4)
-    Y = np.empty(4)
-    Yh = np.empty(4)
-    x = np.empty(3)
-    y = np.empty(3)
+    X = _local1(4)
+    Y = _local1(4)
+    Yh = _local1(4)
+    x = _local1(3)
+    y = _local1(3)
     for c in range(N):
         if not use[c]:
             continue
@@ -861,7 +932,7 @@ def face_side(A, face, ai, centre):
         s = math.sqrt(s)
         for r in range(4):
             F[r, k] = _ndiv(A[r, c], s)
-    G = np.empty((4, 4))
+    G = _local2(4, 4)
     for r in range(4):
         for c in range(4):
             G[r, c] = 0.0
@@ -869,15 +940,15 @@ def face_side(A, face, ai, centre):
         for r in range(4):
             for c in range(4):
                 G[r, c] += F[r, k] * F[c, k]
-    w = np.empty(4)
-    V = np.empty((4, 4))
+    w = _local1(4)
+    V = _local2(4, 4)
     ok = _eigh(G, w, V)
     p = np.empty(4)
     for r in range(4):
         p[r] = V[r, 0]
-    x = np.empty(4)
-    y = np.empty(4)
-    z = np.empty(4)
+    x = _local1(4)
+    y = _local1(4)
+    z = _local1(4)
     for r in range(4):
         x[r], y[r], z[r] = F[r, 0], F[r, 1], F[r, 2]
     _gcross(x, y, z, w)
@@ -931,7 +1002,7 @@ def _pixel_gap2(P1, P2, x, y):
 def _axis_planes(x, y, p1, p2):
     """partition._axis_planes_l: two orthonormal planes p1, p2 through the line of x, y."""
     c = _dot(x, y)
-    yo = np.empty(4)
+    yo = _local1(4)
     for i in range(4):
         yo[i] = y[i] - c * x[i]
     _unit(yo)
@@ -940,7 +1011,7 @@ def _axis_planes(x, y, p1, p2):
         v = x[i] * x[i] + yo[i] * yo[i]
         if v < vmin:
             kmin, vmin = i, v
-    e = np.empty(4)
+    e = _local1(4)
     for i in range(4):
         e[i] = 1.0 if i == kmin else 0.0
     _gcross(x, yo, e, p1)
@@ -973,11 +1044,11 @@ def _planar_angle(Hp, Hp2, A, At):
     K = A.shape[1]
     sc = 0.0
     ss = 0.0
-    x = np.empty(4)
-    xt = np.empty(4)
-    v = np.empty(4)
-    u = np.empty(4)
-    t = np.empty(4)
+    x = _local1(4)
+    xt = _local1(4)
+    v = _local1(4)
+    u = _local1(4)
+    t = _local1(4)
     for k in range(K):
         for r in range(4):
             x[r], xt[r] = A[r, k], At[r, k]
@@ -1111,8 +1182,8 @@ def _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, statu
 def _hinge_angle(F, a, a_t, cos_planes, Hr):
     """θr [19]-[21] on the face marker of F (4, K), projected on a, with the widest circle."""
     K = F.shape[1]
-    tH = np.empty(4)
-    tH2 = np.empty(4)
+    tH = _local1(4)
+    tH2 = _local1(4)
     aH = np.empty(4)
     aH2 = np.empty(4)
     x = np.empty(4)
@@ -1143,10 +1214,10 @@ def _pixel_motion(P1, P2, F, R):
     """Largest squared pixel displacement, either camera, of the columns of F (4, K) under R
     (4, 4) (np.max over cameras and markers: NaN propagates)."""
     K = F.shape[1]
-    x = np.empty(4)
-    y = np.empty(4)
-    px = np.empty(3)
-    py = np.empty(3)
+    x = _local1(4)
+    y = _local1(4)
+    px = _local1(3)
+    py = _local1(3)
     worst = -math.inf
     for k in range(K):
         for r in range(4):
@@ -1180,8 +1251,8 @@ def _translation_threshold(a, HtO, O):
 @kernel(**_PY_IN)
 def _hinge_thresholds(a, Hr, O):
     """visibility._hinge_thresholds: (θ0^-, θ0^+)."""
-    HO = np.empty(4)
-    H2O = np.empty(4)
+    HO = _local1(4)
+    H2O = _local1(4)
     _mv(Hr, O, HO)
     _mv(Hr, HO, H2O)
     aH2O = _dot(a, H2O)
@@ -1202,19 +1273,19 @@ def visibility_thresholds(a, Ht, Hr, theta_r, tau, hinge_deg, O):
     """visibility.visibility_thresholds: ((6,) τ0, τ0 hinged, θ0^-, θ0^+ here, θ0^-, θ0^+ after
     the translation; (k,) reference signs). a: (4,); Ht, Hr: (4, 4); O: (k, 4)."""
     kc = O.shape[0]
-    aH = np.empty(4)
-    aH2 = np.empty(4)
+    aH = _local1(4)
+    aH2 = _local1(4)
     _vm(a, Hr, aH)
     _vm(aH, Hr, aH2)
     s, c1 = math.sin(theta_r), 1.0 - math.cos(theta_r)
-    a_h = np.empty(4)
+    a_h = _local1(4)
     for i in range(4):
         a_h[i] = a[i] - s * aH[i] + c1 * aH2[i]
     signs = np.empty(kc)
-    HtO = np.empty(4)
-    Ok = np.empty(4)
-    Ot = np.empty(4)
-    th = np.empty(4)
+    HtO = _local1(4)
+    Ok = _local1(4)
+    Ot = _local1(4)
+    th = _local1(4)
     out = np.empty(6)
     out[0], out[1] = math.inf, math.inf
     for k in range(kc):
@@ -1267,15 +1338,15 @@ def fused_rotation_thresholds(a, Hs, Ht, tau, O, margin):
     a: (4,); Hs, Ht: (4, 4); O: (k, 4).
     """
     kc = O.shape[0]
-    aH = np.empty(4)
-    aH2 = np.empty(4)
-    y = np.empty(4)
+    aH = _local1(4)
+    aH2 = _local1(4)
+    y = _local1(4)
     _vm(a, Hs, aH)
     _vm(aH, Hs, aH2)
     # The same rows times H_t(-τ) = I - τ Ĥt (the camera moved back by the translation).
-    t0 = np.empty(4)
-    t1 = np.empty(4)
-    t2 = np.empty(4)
+    t0 = _local1(4)
+    t1 = _local1(4)
+    t2 = _local1(4)
     _vm(a, Ht, y)
     for i in range(4):
         t0[i] = a[i] - tau * y[i]
@@ -1286,7 +1357,7 @@ def fused_rotation_thresholds(a, Hs, Ht, tau, O, margin):
     for i in range(4):
         t2[i] = aH2[i] - tau * y[i]
     levels = np.empty(kc)
-    Ok = np.empty(4)
+    Ok = _local1(4)
     here = math.inf
     there = math.inf
     for k in range(kc):
@@ -1312,8 +1383,8 @@ def fuse_rotations(Hr, theta_r, Hp, theta_p):
     sr, cr = math.sin(0.5 * theta_r), math.cos(0.5 * theta_r)
     sp, cp = math.sin(0.5 * theta_p), math.cos(0.5 * theta_p)
     a, b, c = sr * cp, cr * sp, sr * sp
-    RP = np.empty((4, 4))
-    PR = np.empty((4, 4))
+    RP = _local2(4, 4)
+    PR = _local2(4, 4)
     _mm(Hr, Hp, RP)
     _mm(Hp, Hr, PR)
     X = np.empty((4, 4))
@@ -1374,7 +1445,7 @@ def fused_rotation(theta_r, theta_p, q_r, H_r, q_p, H_p, ops_q, rank_rtol):
     if ts == 0.0:
         return q, Hs, 0.0, 0
     W = np.empty((16, n))
-    b = np.empty(16)
+    b = _local1(16)
     for r in range(4):
         for c in range(4):
             b[4 * r + c] = Hf[r, c]
@@ -1516,10 +1587,10 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
     N = A.shape[1]
     K = face.shape[0]
     Q = np.empty((3, n))
-    H = np.empty((3, 4, 4))
+    H = _local3(3, 4, 4)
     S = np.empty((3, n))
     VL = np.empty((3, n))
-    vecs = np.empty((5, 4))
+    vecs = _local2(5, 4)
     bad = A.shape[0] != 4 or ops_q.shape[1] != 4 or ops_q.shape[2] != 4 or K < 3 or n < 1
     bad = bad or P1.shape[0] != 3 or P1.shape[1] != 4 or P2.shape[0] != 3 or P2.shape[1] != 4
     bad = bad or ai.shape[0] != 4 or Fs.shape[0] != 4 or Fs.shape[1] != K or centre >= N
@@ -1540,16 +1611,16 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
 
     # a_t [18]: the plane of the pencil (a*, a_∞) through A_c.
     k_t = _dot(a_s, A_c) / _dot(ai, A_c)
-    a_t = np.empty(4)
+    a_t = _local1(4)
     for i in range(4):
         a_t[i] = a_s[i] - k_t * ai[i]
     _unit(a_t)
     cos_planes = _dot(a, a_t)
     exact_parallel = 1.0 - abs(cos_planes) < _PARALLEL_PLANES
-    X2 = np.empty(4)
+    X2 = _local1(4)
     if not exact_parallel:
         # A_c plus the hinge axis' point at infinity a ∩ a_t ∩ a_∞.
-        D = np.empty(4)
+        D = _local1(4)
         _gcross(a, a_t, ai, D)
         _unit(D)
         w_c = _dot(ai, A_c)
@@ -1573,17 +1644,17 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
                     X2[i] = F[i, k]
     cc = _dot(A_c, A_cs)
     trans_zero = _pixel_gap2(P1, P2, A_c, A_cs) <= tol2
-    p1 = np.empty(4)
-    p2 = np.empty(4)
+    p1 = _local1(4)
+    p2 = _local1(4)
     if trans_zero:
         _copy(A_c, p1)
         _copy(A_c, p2)
     else:
         _axis_planes(A_c, A_cs, p1, p2)
 
-    Hf = np.empty((3, 4, 4))
-    status = np.empty(3)  # float codes: no int64 array to compile here
-    rows = np.empty(3)
+    Hf = _local3(3, 4, 4)
+    status = _local1(3)  # float codes: no int64 array to compile here
+    rows = _local1(3)
     if not _mechanisms(ops_q, a, p1, p2, A_c, X2, rtol, singular_rtol, S, VL, Hf, status, rows):
         out[9] = 2
         return out
@@ -1614,9 +1685,9 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
     theta_p = 0.0
     if worst == OK:
         # [17]: τ on the transversal plane A_c - (A_c . A_c*) A_c* through A_c*; τ >= 0.
-        tmp = np.empty(4)
+        tmp = _local1(4)
         if not trans_zero:
-            a_cs = np.empty(4)
+            a_cs = _local1(4)
             for i in range(4):
                 a_cs[i] = A_c[i] - cc * A_cs[i]
             _mv(Hf[0], A_c, tmp)
@@ -1624,8 +1695,8 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
             if tau < 0.0:
                 rows[0], tau = -rows[0], -tau
         # The scaled operators and their squares.
-        Hs = np.empty((3, 4, 4))
-        Hs2 = np.empty((3, 4, 4))
+        Hs = _local3(3, 4, 4)
+        Hs2 = _local3(3, 4, 4)
         for i in range(3):
             for r in range(4):
                 for c in range(4):
@@ -1635,9 +1706,9 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
             theta_r = math.pi if exact_parallel else _hinge_angle(F, a, a_t, cos_planes, Hs[1])
         # Targets translated and hinged back [18], [22]: H_r(-θr) (I - τ Ĥt) Fs.
         sr, cr1 = math.sin(theta_r), 1.0 - math.cos(theta_r)
-        M0 = np.empty((4, 4))
-        M1 = np.empty((4, 4))
-        Z = np.empty((4, 4))
+        M0 = _local2(4, 4)
+        M1 = _local2(4, 4)
+        Z = _local2(4, 4)
         for r in range(4):
             for c in range(4):
                 Z[r, c] = 0.0
@@ -1707,7 +1778,7 @@ def partition_fused(A, face, ops_q, P1, P2, centre, pixel_tol, rtol, singular_rt
     for k in range(kc):
         out[L[5] + k] = signs[k]
     if guard and code == 0:
-        Hj = np.empty((4, 4))
+        Hj = _local2(4, 4)
         for r in range(4):
             for c in range(4):
                 Hj[r, c] = 0.0
@@ -1763,11 +1834,11 @@ def _se3_exp(xi, T):
         th = math.sqrt(t2)
         s, co = math.sin(th), math.cos(th)
         a, b, c = s / th, (1.0 - co) / t2, (th - s) / (t2 * th)
-    W = np.empty((3, 3))
+    W = _local2(3, 3)
     for r in range(3):
         W[r, r] = 0.0
     W[0, 1], W[0, 2], W[1, 0], W[1, 2], W[2, 0], W[2, 1] = -w2, w1, w2, -w0, -w1, w0
-    W2 = np.empty((3, 3))
+    W2 = _local2(3, 3)
     _mm(W, W, W2)
     for r in range(3):
         acc = 0.0
@@ -1825,7 +1896,7 @@ def _fit_linearize(T, X0, Pg, m, w, u, A, b):
         b[p] = 0.0
         for q in range(6):
             A[p, q] = 0.0
-    J = np.empty(6)
+    J = _local1(6)
     cost = 0.0
     for i in range(N):
         X_0 = T[0, 0] * X0[0, i] + T[0, 1] * X0[1, i] + T[0, 2] * X0[2, i] + T[0, 3]
@@ -1870,9 +1941,9 @@ def _kabsch(X0, idx, K, X, T):
     X (3, K)) (structure_fit.kabsch): the SVD of the cross-covariance by one-sided Jacobi, the
     singular vector of the smallest singular value completed as the cross product of the two
     others (defined when the points are coplanar too)."""
-    c0 = np.empty(3)  # (np.empty and loops: np.zeros is two more overloads to compile here)
-    c = np.empty(3)
-    H = np.empty((3, 3))
+    c0 = _local1(3)  # (np.empty and loops: np.zeros is two more overloads to compile here)
+    c = _local1(3)
+    H = _local2(3, 3)
     for r in range(3):
         c0[r] = 0.0
         c[r] = 0.0
@@ -1890,10 +1961,10 @@ def _kabsch(X0, idx, K, X, T):
             d = X[r, j] - c[r]
             for s in range(3):
                 H[r, s] += d * (X0[s, idx[j]] - c0[s])
-    V = np.empty((3, 3))
+    V = _local2(3, 3)
     _eye(V)
     _svd_columns(H, V)  # H <- U S
-    s = np.empty(3)
+    s = _local1(3)
     for k in range(3):
         s[k] = math.sqrt(H[0, k] * H[0, k] + H[1, k] * H[1, k] + H[2, k] * H[2, k])
     km = _I0
@@ -1902,7 +1973,7 @@ def _kabsch(X0, idx, K, X, T):
             km = k
     ka = 1 if km == 0 else 0  # the two others, ascending (scalars: no tuple to iterate)
     kb = 1 if km == 2 else 2
-    U = np.empty((3, 3))
+    U = _local2(3, 3)
     inv_a = 1.0 / s[ka]
     inv_b = 1.0 / s[kb]
     for r in range(3):
@@ -1934,10 +2005,10 @@ def _fit_start(P1, P2, G, X0, m1, m2, use, T):
     N = m1.shape[1]
     idx = np.empty(N, np.int64)
     X = np.empty((3, N))
-    Xp = np.empty((4, 1))
-    A, LU, V = np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4))
-    w, v, x1, x2 = np.empty(4), np.empty(4), np.empty(3), np.empty(3)
-    Y = np.empty(4)
+    Xp = _local2(4, 1)
+    A, LU, V = _local2(4, 4), _local2(4, 4), _local2(4, 4)
+    w, v, x1, x2 = _local1(4), _local1(4), _local1(3), _local1(3)
+    Y = _local1(4)
     both = _I0
     for i in range(N):
         if use[0, i] and use[1, i]:
@@ -2085,7 +2156,7 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
             if use[cam, i] and not (math.isfinite(s) and s > 0.0) and code == FIT_OK:
                 code = FIT_SIGMA
             weight[cam, i] = 1.0 / (s * s) if s != 0.0 else math.inf
-    T = np.empty((4, 4))
+    T = _local2(4, 4)
     if code == FIT_OK:
         if has_T0:
             for r in range(4):
@@ -2095,11 +2166,11 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
             count = _fit_start(P1, P2, G, X0, m1, m2, use, T)
             if count < 3:
                 code = FIT_START
-    u, A, b = np.empty((2, 2, N)), np.empty((6, 6)), np.empty(6)
-    un, An, bn = np.empty((2, 2, N)), np.empty((6, 6)), np.empty(6)
-    Tn, S, E = np.empty((4, 4)), np.empty((6, 6)), np.empty((4, 4))
-    delta, LU, piv = np.empty(6), np.empty((6, 6)), np.empty(6, np.int64)
-    ev, EV = np.empty(6), np.empty((6, 6))
+    u, A, b = np.empty((2, 2, N)), _local2(6, 6), _local1(6)
+    un, An, bn = np.empty((2, 2, N)), _local2(6, 6), _local1(6)
+    Tn, S, E = _local2(4, 4), _local2(6, 6), _local2(4, 4)
+    delta, LU, piv = _local1(6), _local2(6, 6), np.empty(6, np.int64)
+    ev, EV = _local1(6), _local2(6, 6)
     mz = np.empty((2, 2, N))
     w = np.empty((2, N))
     rows = np.empty(N, np.bool_)
@@ -2147,12 +2218,12 @@ def structure_fit(P1, P2, G, G_inv, Pg, X0, M_home, modelled, m1, m2, valid1, va
     out[1] = count
     if code != FIT_OK:
         return out
-    GT = np.empty((4, 4))
-    H = np.empty((4, 4))
+    GT = _local2(4, 4)
+    H = _local2(4, 4)
     _mm(G_inv, T, GT)
     _mm(GT, G, H)
-    M = np.empty(4)
-    Mh = np.empty(4)
+    M = _local1(4)
+    Mh = _local1(4)
     if packed:
         res = np.empty(5 * N + 1)
         for i in range(N):
