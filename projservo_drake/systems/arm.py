@@ -29,7 +29,9 @@ from pydrake.systems.primitives import (
     ConstantVectorSource,
     DiscreteTimeIntegrator,
     FirstOrderLowPassFilter,
+    Gain,
     Multiplexer,
+    Saturation,
 )
 
 
@@ -108,6 +110,15 @@ def add_joint_velocity_interface(
     (set the plant's default positions to it too). With ``joint_lag_s`` > 0 the
     command first passes a first-order lag (the joints track the commanded
     velocity with that time constant).
+
+    ``q_d`` stays within the arm's joint limits, as the kinematic interface's joints do: the
+    integrator's input, which is also the desired velocity, is the command plus
+    ``(sat(q_d) - q_d) / step_s``: a joint commanded into its limit is held there with zero
+    desired velocity (its integrator does not wind up) and moves back as soon as the command
+    reverses. Without it the tracking error of a joint blocked at its limit grew without bound,
+    and the inverse dynamics' coupling torques swung the other joints (a joint at +1 rad/s into
+    its limit for 4 s turned a joint commanded to hold still by 130°). Within the limits the
+    correction is exactly 0 and changes nothing.
     """
     plant = world.plant
     n = plant.num_positions()
@@ -127,11 +138,29 @@ def add_joint_velocity_interface(
     q_d.set_name("q_desired")
     desired = builder.AddSystem(Multiplexer([n, n]))
     desired.set_name("desired_state")
-    builder.Connect(command, integrator.get_input_port(0))
+    # Anti-windup at the joint limits: u = command + (sat(q_d) - q_d) / step_s, the
+    # difference taken first (exactly 0 within the limits, so that u is the command itself).
+    limited = builder.AddSystem(Saturation(world.q_lower, world.q_upper))
+    limited.set_name("q_desired_within_limits")
+    negate = builder.AddSystem(Gain(-1.0, n))
+    excess = builder.AddSystem(Adder(2, n))
+    back = builder.AddSystem(Gain(1.0 / step_s, n))
+    u = builder.AddSystem(Adder(2, n))
+    for system, name in ((negate, "q_desired_negated"), (excess, "q_desired_excess"),
+                         (back, "anti_windup"), (u, "integrated_rate")):  # fmt: skip
+        system.set_name(name)
     builder.Connect(start.get_output_port(), q_d.get_input_port(0))
     builder.Connect(integrator.get_output_port(0), q_d.get_input_port(1))
-    builder.Connect(q_d.get_output_port(0), desired.get_input_port(0))
-    builder.Connect(command, desired.get_input_port(1))
+    builder.Connect(q_d.get_output_port(0), limited.get_input_port())
+    builder.Connect(q_d.get_output_port(0), negate.get_input_port())
+    builder.Connect(limited.get_output_port(), excess.get_input_port(0))
+    builder.Connect(negate.get_output_port(), excess.get_input_port(1))
+    builder.Connect(excess.get_output_port(0), back.get_input_port())
+    builder.Connect(command, u.get_input_port(0))
+    builder.Connect(back.get_output_port(), u.get_input_port(1))
+    builder.Connect(u.get_output_port(0), integrator.get_input_port(0))
+    builder.Connect(limited.get_output_port(), desired.get_input_port(0))
+    builder.Connect(u.get_output_port(0), desired.get_input_port(1))  # 0 into a limit
     add_joint_tracking(builder, world, arm_config, desired.get_output_port(0))
     return ArmPorts(
         command=entry.get_input_port(0),

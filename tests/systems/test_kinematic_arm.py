@@ -229,3 +229,42 @@ def test_the_state_output_is_advance_exactly():
         np.testing.assert_array_equal(x, np.concatenate([q_ref, w_ref]))
         reached += not ((q_ref > lo) & (q_ref < hi)).all()
     assert 20 < reached < 280
+
+
+def _push_law(joint: int, speed: float, reverse_at: float):
+    """A plain LeafSystem law: joint ``joint`` at ``speed`` rad/s, reversed after
+    ``reverse_at`` s; every other joint commanded to hold still."""
+
+    class Push(LeafSystem):
+        def __init__(self, *, setup, config):
+            super().__init__()
+            self.DeclareVectorOutputPort("joint_velocity_command", 6, self._calc)
+
+        def _calc(self, context, output):
+            v = np.zeros(6)
+            v[joint] = speed if context.get_time() < reverse_at else -speed
+            output.SetFromVector(v)
+
+    return Push
+
+
+def test_a_joint_pushed_into_its_limit_on_the_dynamic_arm_holds_the_others_still():
+    # Joint 3 (index 2) at 1 rad/s from 90.9 deg into its 150 deg limit, held there for about
+    # 2 s, then reversed. Its integrator winding up past the limit used to let the tracking
+    # error grow without bound: joint 4, commanded to hold still, turned by 130 deg.
+    s = load_scenario(
+        ROLL180, overrides=["duration_s=3.5", "convergence.stop_when_converged=false"]
+    )
+    world = build_world(DiagramBuilder(), s, with_rig=False)
+    upper = np.degrees(world.q_upper[2])
+    r = run_scenario(s, controller=_push_law(2, 1.0, reverse_at=3.0))
+    q = np.degrees(r.log["monitor_q"])
+    t = r.log["t"]
+    assert upper - 0.5 < q[2].max() <= upper + 0.5  # it reached the limit and stayed at it
+    at_limit = (t > 1.5) & (t < 3.0)
+    assert np.all(q[2, at_limit] > upper - 0.5)
+    others = np.abs(q[3:] - q[3:, :1])
+    assert others.max() < 5.0  # deg: the impact at the limit, no wind-up
+    assert np.all(others[:, t > 2.5] < 0.5)
+    # Reversed at 3 s: the joint leaves the limit at once (no wound-up integrator to unwind).
+    assert q[2, -1] < upper - 10.0
