@@ -51,6 +51,12 @@ class RunResult:
         return bool(self.metrics["converged"])
 
 
+#: A run's own files besides scenario.yaml and metrics.json (written first): removed when the
+#: run starts, so that a failed run in a reused folder leaves none of an earlier run's beside
+#: its record.
+_STALE_RESULTS = ("log.npz", "projective_model.npz", "error.txt")
+
+
 def prepare_out_dir(out) -> Path:
     """Creates the results folder; UserError when it cannot be a writable folder."""
     out = Path(out)
@@ -133,7 +139,8 @@ def run_scenario(
     if out is not None:
         atomic_write_bytes(out / "scenario.yaml", dump_scenario(scenario).encode())
         write_json(out / "metrics.json", empty_metrics(scenario.name, law))
-        (out / "error.txt").unlink(missing_ok=True)
+        for name in _STALE_RESULTS:  # a previous run's, which this run may not write again
+            (out / name).unlink(missing_ok=True)
     model_source = "given" if projective_model is not None else None
     try:
         validate(scenario)  # a Scenario changed in Python (dataclasses.replace) is checked again

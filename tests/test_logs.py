@@ -145,3 +145,21 @@ def test_readme_lists_every_key_of_a_direct_two_log(run):
     m = re.search(r"<!-- log-keys:begin -->\n(.*?)\n<!-- log-keys:end -->", readme, re.S)
     assert m, "README has no log-keys block"
     assert m.group(1).strip() == log_markdown(log).strip()
+
+
+def test_a_failed_run_in_a_reused_folder_leaves_none_of_the_earlier_runs_files(tmp_path):
+    import json
+
+    from projservo_drake.errors import ScenarioError
+
+    s = load_scenario(ROLL180, overrides=["duration_s=1", "arm_interface.kind=kinematic"])
+    run_scenario(s, out_dir=tmp_path)  # direct_two: a log and the identified model
+    assert (tmp_path / "log.npz").is_file() and (tmp_path / "projective_model.npz").is_file()
+    with pytest.raises(ScenarioError):
+        run_scenario(s, controller="no_such_law", out_dir=tmp_path)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] == "error" and "no_such_law" in (tmp_path / "error.txt").read_text()
+    assert not (tmp_path / "log.npz").exists()
+    assert not (tmp_path / "projective_model.npz").exists()
+    with pytest.raises(FileNotFoundError):
+        load_log(tmp_path)
