@@ -819,6 +819,13 @@ def validate(s: Scenario) -> None:
         "needs 3 finite angles in [-360, 360] deg",
     )
     _check(_in(fa.joint_lag_s, 0.0, 10.0), "faults.joint_lag_s", "must be in [0, 10] s")
+    # A lag the plant step cannot resolve: the error-controlled integrator of its continuous
+    # state then takes steps of about the lag (a 1e-9 s lag ran for minutes per second).
+    _check(
+        fa.joint_lag_s == 0.0 or not _finite(s.plant_step_s) or fa.joint_lag_s >= s.plant_step_s,
+        "faults.joint_lag_s",
+        f"must be 0 or at least the plant step (plant_step_s = {s.plant_step_s:g} s)",
+    )
     _check(
         _finite(s.duration_s) and 0 < s.duration_s <= MAX_DURATION_S,
         "duration_s",

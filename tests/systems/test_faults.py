@@ -212,6 +212,8 @@ def test_joint_lag_makes_the_joints_follow_the_command_with_its_time_constant():
         ("faults.bump_camera=3", "faults.bump_camera"),
         ("faults.bump_translation_m=[0.1, 0.0]", "faults.bump_translation_m"),
         ("faults.joint_lag_s=-1", "faults.joint_lag_s"),
+        ("faults.joint_lag_s=1e-9", "faults.joint_lag_s"),  # shorter than the plant step
+        ("faults.joint_lag_s=0.0009", "faults.joint_lag_s"),
         ("faults.nope=1", "faults.nope"),
     ],
 )
