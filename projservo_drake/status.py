@@ -40,9 +40,18 @@ RUN_STATUSES = (
 class ControlFault(Exception):
     """Raised by a control law when it must not command motion.
 
-    ``status`` is the :class:`ControllerStatus` the block latches.
+    ``status`` is the :class:`ControllerStatus` the block latches (a member or its integer
+    code; ``OK`` is not a fault: ValueError, as for an unknown code).
     """
 
     def __init__(self, status: ControllerStatus, message: str = ""):
+        try:
+            status = ControllerStatus(status)
+        except ValueError:
+            raise ValueError(
+                f"ControlFault: unknown status {status!r} (expected a ControllerStatus)"
+            ) from None
+        if status == ControllerStatus.OK:
+            raise ValueError("ControlFault: OK is not a fault (return the command instead)")
         super().__init__(message or status.name.lower())
-        self.status = ControllerStatus(status)
+        self.status = status

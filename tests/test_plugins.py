@@ -465,3 +465,27 @@ def test_a_malformed_command_stops_the_arm_and_says_why(law, says, plugin_dir):
     lines = [line for line in proc.stderr.splitlines() if "returned" in line]
     assert len(lines) == 1 and says in lines[0] and "the arm is stopped" in lines[0]
     assert "Warning" not in proc.stderr  # no ComplexWarning: complex values are refused
+
+
+def test_a_control_fault_takes_a_status_or_its_code_and_refuses_ok():
+    from projservo_drake.status import ControllerStatus
+
+    assert ps.ControlFault(2).status == ControllerStatus(2) != ControllerStatus.OK
+    assert str(ps.ControlFault(ControllerStatus.SINGULAR)) == "singular"
+    with pytest.raises(ValueError, match="OK is not a fault"):
+        ps.ControlFault(ControllerStatus.OK)
+    with pytest.raises(ValueError, match="unknown status"):
+        ps.ControlFault(999)
+
+
+class _FaultOk(ps.ControllerBlock):
+    def compute(self, obs, goal, q):
+        raise ps.ControlFault(ps.ControllerStatus.OK)
+
+
+def test_a_law_raising_a_fault_with_status_ok_stops_the_arm_as_a_law_bug(capsys):
+    result = ps.run_scenario(_short("duration_s=1"), controller=_FaultOk)
+    assert result.status == "stopped_unsafe"
+    assert result.metrics["controller_status"] == "internal_error"
+    assert result.metrics["nan_commands"] == 0
+    assert "OK is not a fault" in capsys.readouterr().err
