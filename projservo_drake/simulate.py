@@ -133,6 +133,10 @@ def run_scenario(
     from projservo_drake.identify import projective_model_for
 
     signals_before = signals_received()
+    if html is not None:  # (checked before any work, as --html is)
+        from projservo_drake.paths import check_output_file
+
+        check_output_file(html, "html")
     _compile_kernels_for_later_runs()
     out = prepare_out_dir(out_dir) if out_dir is not None else None
     law = controller if isinstance(controller, str) else scenario.controller.name
@@ -210,6 +214,7 @@ def run_scenario(
     if loop.visualizer is not None and html is not None:
         loop.visualizer.StopRecording()
         loop.visualizer.PublishRecording()
+        Path(html).absolute().parent.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(Path(html), meshcat.StaticHtml().encode())
     if failed is not None:
         raise failed

@@ -126,3 +126,19 @@ def test_meshcat_without_a_terminal_does_not_wait(tmp_path, monkeypatch, capsys)
     args += ["--controller", "stacked_pinv_calibrated"]
     assert main(args) == 0
     assert "not waiting" in capsys.readouterr().err
+
+
+def test_an_html_replay_into_a_new_folder_is_written_and_a_folder_is_refused_first(tmp_path):
+    from projservo_drake.errors import UserError
+    from projservo_drake.simulate import run_scenario
+
+    s = load_scenario(
+        os.path.join(os.path.dirname(__file__), "..", "diagrams", "roll180.yaml"),
+        overrides=["duration_s=0.2", "arm_interface.kind=kinematic"],
+    )
+    with pytest.raises(UserError, match="^html: .* is a folder"):
+        run_scenario(s, html=tmp_path, out_dir=tmp_path / "never")
+    assert not (tmp_path / "never").exists()  # refused before any work
+    html = tmp_path / "new" / "deeper" / "replay.html"
+    run_scenario(s, html=html)
+    assert html.is_file() and html.stat().st_size > 1000
