@@ -603,7 +603,11 @@ def build_closed_loop(
 
         apply_extensions(scenario.extend, builder, loop)
     if extend is not None:
-        extend(builder, loop)
+        from projservo_drake.extensions import call_extension, check_callback
+
+        label = getattr(extend, "__qualname__", type(extend).__name__)
+        check_callback(extend, "extend", label)
+        call_extension(extend, builder, loop, "extend", label)
     loop.diagram = builder.Build()
     loop.diagram.set_name(f"projservo_{scenario.name}")
     loop.builder = None

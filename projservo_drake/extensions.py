@@ -28,15 +28,20 @@ def load_extension(path, where: str):
             f"{where}: expected an import path package.module:function, got {path!r}"
         )
     obj = import_target(path, where=where, what="the extension")
+    check_callback(obj, where, path)
+    return obj
+
+
+def check_callback(obj, where: str, label: str) -> None:
+    """ScenarioError naming ``where`` unless ``obj`` is a callable of two arguments."""
     if not callable(obj):
-        raise ScenarioError(f"{where}: {path} is not callable ({type(obj).__name__})")
+        raise ScenarioError(f"{where}: {label} is not callable ({type(obj).__name__})")
     try:
         inspect.signature(obj).bind(None, None)
     except TypeError:
-        raise ScenarioError(f"{where}: {path} must take two arguments (builder, loop)") from None
+        raise ScenarioError(f"{where}: {label} must take two arguments (builder, loop)") from None
     except ValueError:  # no signature to read (a builtin): let the call tell
         pass
-    return obj
 
 
 def load_extensions(paths) -> list:
@@ -48,17 +53,32 @@ def apply_extensions(paths, builder, loop) -> None:
     """Calls each callback of ``paths`` with (builder, loop); an exception a callback raises
     is a ScenarioError naming it (the run's results are written as for any user error; the
     traceback with ``PROJSERVO_DEBUG=1``)."""
+
+    for where, path, f in load_extensions(paths):
+        call_extension(f, builder, loop, where, path)
+
+
+def call_extension(f, builder, loop, where: str, label: str) -> None:
+    """``f(builder, loop)``; what it raises is a ScenarioError naming ``where`` and ``label``,
+    Drake's failed assertions too (a ``SystemExit`` whose code is Drake's message: an input
+    wired twice, a port of the wrong size), so that the Python API gets an exception, not the
+    end of the process."""
     import os
     import sys
     import traceback
 
-    for where, path, f in load_extensions(paths):
-        try:
-            f(builder, loop)
-        except ScenarioError:
+    try:
+        f(builder, loop)
+    except ScenarioError:
+        raise
+    except SystemExit as e:
+        if not isinstance(e.code, str):  # the callback's own sys.exit(n): as it asked
             raise
-        except Exception as e:  # noqa: BLE001  (the user's callback: one line, not a traceback)
-            if os.environ.get("PROJSERVO_DEBUG"):
-                traceback.print_exception(e, file=sys.stderr)
-            msg = str(e).splitlines()[0] if str(e) else ""
-            raise ScenarioError(f"{where}: {path} raised {type(e).__name__}: {msg}") from None
+        text = [ln for ln in e.code.splitlines() if ln.strip()] or ["no message"]
+        first = text[0].split(" in ", 1)[1] if text[0].startswith("Failure at ") else text[0]
+        raise ScenarioError(f"{where}: {label}: Drake refused it: {first}") from None
+    except Exception as e:  # noqa: BLE001  (the user's callback: one line, not a traceback)
+        if os.environ.get("PROJSERVO_DEBUG"):
+            traceback.print_exception(e, file=sys.stderr)
+        msg = str(e).splitlines()[0] if str(e) else ""
+        raise ScenarioError(f"{where}: {label} raised {type(e).__name__}: {msg}") from None

@@ -196,3 +196,31 @@ def test_a_nan_an_extension_sends_to_the_arm_is_one_line_with_the_log(kind, user
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["status"] == "error" and "non-finite joint command" in metrics["error"]
     assert (out / "log.npz").is_file() and "Drake" in (out / "error.txt").read_text()
+
+
+def _double_wire(builder, loop):
+    """Wires a second source into the arm's command input (Drake refuses: already wired)."""
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    src = builder.AddSystem(ConstantVectorSource(np.zeros(6)))
+    builder.Connect(src.get_output_port(), loop.arm.command)
+
+
+@pytest.mark.parametrize(
+    "extend, says",
+    [
+        (_double_wire, "extend: _double_wire: Drake refused it: "),
+        (lambda builder: None, "extend: <lambda> must take two arguments"),
+        (42, "extend: int is not callable"),
+        (lambda b, loop: 1 / 0, "extend: <lambda> raised ZeroDivisionError"),
+    ],
+)
+def test_the_python_extend_argument_is_checked_as_the_scenarios_list(extend, says, tmp_path):
+    import projservo_drake as ps
+    from projservo_drake.errors import ScenarioError
+
+    s = ps.load_scenario(ROLL180, overrides=["duration_s=0.5", "arm_interface.kind=kinematic"])
+    with pytest.raises(ScenarioError) as e:
+        ps.run_scenario(s, extend=extend, out_dir=tmp_path)
+    assert str(e.value).startswith(says), e.value
+    assert json.loads((tmp_path / "metrics.json").read_text())["status"] == "error"
