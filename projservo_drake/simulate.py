@@ -286,6 +286,14 @@ def _advance(simulator, duration: float, progress: bool) -> None:
                 break
 
 
+def _all_systems(diagram):
+    """Every system of ``diagram``, those of its sub-diagrams too (depth first)."""
+    for system in diagram.GetSystems():
+        yield system
+        if hasattr(system, "GetSystems"):
+            yield from _all_systems(system)
+
+
 def joint_names(plant) -> list[str]:
     """The arm's joint names, in position order."""
     from pydrake.multibody.tree import JointIndex
@@ -332,6 +340,14 @@ def collect(loop, context, *, wall_time_s: float, failed=None) -> tuple[dict, Ru
         metrics["status"] = "interrupted"
     if failed is not None:
         metrics["error"] = str(failed).splitlines()[0] if str(failed) else type(failed).__name__
+    else:  # a law that stopped the arm: the line it printed (a sweep keeps no worker stderr)
+        from projservo_drake.systems.controllers.base import STOP_MESSAGE
+
+        for system in _all_systems(loop.diagram):
+            line = getattr(system, STOP_MESSAGE, None)
+            if line:
+                metrics["error"] = line
+                break
     joints = joint_names(loop.world.plant)
     N = loop.world.tool.n_markers
     schema = LogSchema()

@@ -395,6 +395,8 @@ def test_an_exception_in_a_law_stops_the_arm_and_keeps_the_results(law, plugin_d
     raised = {"Raises": "KeyError", "Exits": "SystemExit", "LeafRaises": "RuntimeError"}
     assert raised[law.partition(":")[2]] in lines[0]
     assert "Traceback" not in proc.stderr
+    # The same line in metrics.json (a sweep's row and run folder keep it from there).
+    assert metrics["error"] == lines[0].removeprefix("projservo: ")
 
 
 def test_a_block_needing_the_generator_without_the_model_is_a_user_error(plugin_dir):
@@ -465,6 +467,31 @@ def test_a_malformed_command_stops_the_arm_and_says_why(law, says, plugin_dir):
     lines = [line for line in proc.stderr.splitlines() if "returned" in line]
     assert len(lines) == 1 and says in lines[0] and "the arm is stopped" in lines[0]
     assert "Warning" not in proc.stderr  # no ComplexWarning: complex values are refused
+    assert metrics["error"] == lines[0].removeprefix("projservo: ")
+
+
+def test_a_sweep_row_keeps_the_line_of_a_law_that_stopped_the_arm(plugin_dir):
+    # A worker's stderr is not kept: the law's line reaches the row through metrics.json.
+    (plugin_dir / "raises.py").write_text(RAISES)
+    out = plugin_dir / "sweep_raises"
+    args = ["sweep", ROLL180, "--tasks", "random", "--n", "2", "--controllers", "raises:Raises"]
+    args += [
+        "--out",
+        str(out),
+        "--quiet",
+        "--duration",
+        "2",
+        "--set",
+        "arm_interface.kind=kinematic",
+    ]
+    proc = _cli(args, plugin_dir)
+    assert proc.returncode == 0, proc.stderr
+    from projservo_drake.sweep.runner import read_rows
+
+    rows = read_rows(out / "runs.csv")
+    assert [r["status"] for r in rows] == ["stopped_unsafe"] * 2
+    for r in rows:
+        assert "raised KeyError: 'lamda'" in r["error"] and "the arm is stopped" in r["error"]
 
 
 def test_a_control_fault_takes_a_status_or_its_code_and_refuses_ok():

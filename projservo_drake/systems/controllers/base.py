@@ -289,12 +289,28 @@ def _command(system, context, raw, n: int):
     if problem is not None:
         import sys
 
-        print(
-            f"projservo: the controller {system.get_name()!r} returned {problem} at "
-            f"t = {context.get_time():.3f} s; the arm is stopped (controller status nan_input)",
-            file=sys.stderr,
+        line = (
+            f"the controller {system.get_name()!r} returned {problem} at "
+            f"t = {context.get_time():.3f} s; the arm is stopped (controller status nan_input)"
         )
+        print(f"projservo: {line}", file=sys.stderr)
+        note_stop(system, line)
     return None
+
+
+#: The attribute a block that stopped the arm keeps its first reason in (the line it printed):
+#: the run's ``metrics.json`` ``error`` (simulate.collect), which a sweep's row and run folder
+#: keep too (a worker's stderr is not kept).
+STOP_MESSAGE = "_projservo_stop_message"
+
+
+def note_stop(system, line: str) -> None:
+    """Keeps ``line`` as ``system``'s reason for stopping the arm, unless it has one."""
+    if getattr(system, STOP_MESSAGE, None) is None:
+        try:
+            setattr(system, STOP_MESSAGE, line)
+        except AttributeError:  # a system that takes no attributes: the stderr line stays
+            pass
 
 
 def report_law_exception(system, t: float, e: Exception) -> None:
@@ -305,11 +321,12 @@ def report_law_exception(system, t: float, e: Exception) -> None:
     import sys
     import traceback
 
-    print(
-        f"projservo: the controller {system.get_name()!r} raised {type(e).__name__}: {e} at "
-        f"t = {t:.3f} s; the arm is stopped (controller status internal_error)",
-        file=sys.stderr,
+    line = (
+        f"the controller {system.get_name()!r} raised {type(e).__name__}: {e} at "
+        f"t = {t:.3f} s; the arm is stopped (controller status internal_error)"
     )
+    print(f"projservo: {line}", file=sys.stderr)
+    note_stop(system, " | ".join(line.splitlines()))
     if os.environ.get("PROJSERVO_DEBUG"):
         traceback.print_exception(e, file=sys.stderr)
 
