@@ -282,6 +282,13 @@ def add_controller(builder, scenario: Scenario, world: World, *, controller=None
         from projservo_drake.systems.controllers import LeafSystemController, check_ports
 
         system = controller(setup, config)
+        from pydrake.systems.framework import System
+
+        if not isinstance(system, System):
+            raise ScenarioError(
+                f"controller: the factory {getattr(controller, '__qualname__', controller)!r} "
+                f"returned {type(system).__name__}, not a Drake System"
+            )
         if getattr(system, "law_name", None) is None and not system.HasOutputPort("status"):
             system = LeafSystemController(system, setup=setup, config=config)
         check_ports(system, type(system).__qualname__, n=setup.n_joints, n_markers=setup.n_markers)

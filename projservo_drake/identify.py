@@ -286,6 +286,10 @@ def projective_model_for(scenario: Scenario, *, progress: bool = False):
     shape, NaN, not a model at all) is a cache miss: the model is identified again and
     the entry replaced (atomically), with one warning line on stderr.
     """
+    if not isinstance(scenario, Scenario):
+        from projservo_drake.scenario import validate
+
+        validate(scenario)  # a one-line error naming what was passed
     model, source = _projective_model(scenario, progress)
     warn_if_poor(model)
     return model, source

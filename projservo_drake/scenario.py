@@ -649,6 +649,11 @@ def validate(s: Scenario) -> None:
     """
     from projservo_drake.rig import rig_geometry_problem
 
+    if not isinstance(s, Scenario):
+        raise ScenarioError(
+            f"scenario: expected a Scenario (projservo_drake.load_scenario(path)), got "
+            f"{type(s).__name__}"
+        )
     for name in ("arm", "tool", "camera_body"):
         uri = getattr(s.models, name)
         try:

@@ -132,6 +132,8 @@ def run_scenario(
     from projservo_drake.diagram import build_closed_loop
     from projservo_drake.identify import projective_model_for
 
+    if not isinstance(scenario, Scenario):
+        validate(scenario)  # (its one-line error, before a results folder names it)
     signals_before = signals_received()
     if html is not None:  # (checked before any work, as --html is)
         from projservo_drake.paths import check_output_file

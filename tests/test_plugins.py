@@ -516,3 +516,17 @@ def test_a_law_raising_a_fault_with_status_ok_stops_the_arm_as_a_law_bug(capsys)
     assert result.metrics["controller_status"] == "internal_error"
     assert result.metrics["nan_commands"] == 0
     assert "OK is not a fault" in capsys.readouterr().err
+
+
+def test_the_python_api_names_a_wrong_first_argument_and_a_factory_that_returns_no_system():
+    from projservo_drake.errors import ScenarioError
+
+    for f in (ps.run_scenario, ps.build_closed_loop):
+        with pytest.raises(ScenarioError, match="^scenario: expected a Scenario .* got str"):
+            f(ROLL180)
+    from projservo_drake.identify import projective_model_for
+
+    with pytest.raises(ScenarioError, match="^scenario: expected a Scenario"):
+        projective_model_for(ROLL180)
+    with pytest.raises(ScenarioError, match="^controller: the factory .* returned NoneType"):
+        ps.run_scenario(_short("duration_s=1"), controller=lambda setup, config: None)
