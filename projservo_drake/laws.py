@@ -168,6 +168,22 @@ def target_of(cls: type) -> str:
     return f"{cls.__module__}:{cls.__qualname__}"
 
 
+def label_of(cls: type) -> str:
+    """The name a block class passed as such is known by: its own ``name`` attribute, else the
+    class name (the controller block's ``law_name``)."""
+    own = cls.__dict__.get("name")
+    return own if isinstance(own, str) and own else cls.__name__
+
+
+def scenario_name_of(cls: type) -> str:
+    """What ``controller.name`` reproduces a block class passed as such: the name it is
+    registered under, else its import path."""
+    for name, block in _registered.items():
+        if block is cls or block == target_of(cls):
+            return name
+    return target_of(cls)
+
+
 def _environment_registrations() -> dict[str, str]:
     out = {}
     for item in os.environ.get(ENV_VAR, "").split(";"):

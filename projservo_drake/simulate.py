@@ -72,6 +72,26 @@ def prepare_out_dir(out) -> Path:
     return out
 
 
+def _law_names(scenario: Scenario, controller) -> tuple:
+    """(the law's name in the run's records, the scenario as its results folder records it:
+    ``controller.name`` the law that runs, when ``controller`` is a name or a block class)."""
+    from dataclasses import replace
+
+    from projservo_drake import laws
+
+    if controller is None:
+        return scenario.controller.name, scenario
+    if isinstance(controller, str):
+        name = controller
+    elif isinstance(controller, type):
+        name = laws.scenario_name_of(controller)
+        label = laws.label_of(controller)
+        return label, replace(scenario, controller=replace(scenario.controller, name=name))
+    else:  # a factory: nothing in the scenario names it
+        return getattr(controller, "__qualname__", type(controller).__name__), scenario
+    return name, replace(scenario, controller=replace(scenario.controller, name=name))
+
+
 def _law_class(scenario: Scenario, controller):
     from projservo_drake import laws
 
@@ -141,9 +161,9 @@ def run_scenario(
         check_output_file(html, "html")
     _compile_kernels_for_later_runs()
     out = prepare_out_dir(out_dir) if out_dir is not None else None
-    law = controller if isinstance(controller, str) else scenario.controller.name
+    law, recorded = _law_names(scenario, controller)
     if out is not None:
-        atomic_write_bytes(out / "scenario.yaml", dump_scenario(scenario).encode())
+        atomic_write_bytes(out / "scenario.yaml", dump_scenario(recorded).encode())
         write_json(out / "metrics.json", empty_metrics(scenario.name, law))
         for name in _STALE_RESULTS:  # a previous run's, which this run may not write again
             (out / name).unlink(missing_ok=True)

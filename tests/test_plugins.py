@@ -530,3 +530,27 @@ def test_the_python_api_names_a_wrong_first_argument_and_a_factory_that_returns_
         projective_model_for(ROLL180)
     with pytest.raises(ScenarioError, match="^controller: the factory .* returned NoneType"):
         ps.run_scenario(_short("duration_s=1"), controller=lambda setup, config: None)
+
+
+class _Still(ps.ControllerBlock):
+    """Commands nothing (a class passed to run_scenario as such)."""
+
+    def compute(self, obs, goal, q):
+        return np.zeros(6)
+
+
+def test_a_class_passed_as_controller_is_what_the_results_folder_records(tmp_path):
+    r = ps.run_scenario(_short("duration_s=0.5"), controller=_Still, out_dir=tmp_path / "ok")
+    assert r.metrics["controller"] == "_Still"
+    again = ps.load_scenario(str(tmp_path / "ok" / "scenario.yaml"))
+    assert again.controller.name == "tests.test_plugins:_Still"  # the folder reproduces it
+    # A run that fails before it simulates names the class too, not the scenario's law.
+    import dataclasses
+
+    from projservo_drake.errors import ScenarioError
+
+    bad = dataclasses.replace(_short(), duration_s=-1.0)
+    with pytest.raises(ScenarioError, match="^duration_s"):
+        ps.run_scenario(bad, controller=_Still, out_dir=tmp_path / "bad")
+    m = json.loads((tmp_path / "bad" / "metrics.json").read_text())
+    assert m["status"] == "error" and m["controller"] == "_Still"

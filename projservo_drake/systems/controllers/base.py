@@ -529,8 +529,7 @@ def make_controller(name_or_class, *, setup: ControllerSetup, config, name: str 
         label = name or name_or_class
     else:
         cls = name_or_class
-        own = cls.__dict__.get("name") if isinstance(cls.__dict__.get("name"), str) else ""
-        label = name or own or cls.__name__
+        label = name or laws.label_of(cls)
     if not setup.law_name:
         from dataclasses import replace
 
