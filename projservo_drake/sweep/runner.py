@@ -346,6 +346,15 @@ def _check_resume(req: SweepRequest, out: Path, record: dict) -> int:
     return n if isinstance(n, int) else 0
 
 
+def _csv_rows(path: Path) -> int:
+    """How many data lines a runs.csv has (0 when there is none or it cannot be read)."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            return max(0, sum(1 for line in f if line.strip()) - 1)
+    except OSError:
+        return 0
+
+
 def run_sweep(req: SweepRequest) -> dict:
     """Runs the sweep; returns the per-law summary (see summary.summarize)."""
     from projservo_drake.batch import run_job
@@ -362,7 +371,10 @@ def run_sweep(req: SweepRequest) -> dict:
     if req.dask:
         client = connect_dask(req.dask)  # before any long work: fail at once
     exists = UserError(f"--out: a sweep exists in {out} (use --resume, or another --out)")
-    legacy = not (out / DB_NAME).exists() and (out / CSV_NAME).is_file()
+    db = out / DB_NAME
+    if db.is_file() and db.stat().st_size == 0 and _csv_rows(out / CSV_NAME):
+        db.unlink()  # an empty file holds no store: the runs.csv beside it is the record
+    legacy = not db.exists() and (out / CSV_NAME).is_file()
     if legacy and not req.resume:
         raise exists  # an older version's folder: refused before a database is made in it
     store = None
@@ -386,6 +398,11 @@ def run_sweep(req: SweepRequest) -> dict:
         contents = store.read()
         if contents.invalid:
             _warn(contents.warning())
+        if not contents.rows and not contents.invalid and _csv_rows(store.csv_path):
+            raise UserError(
+                f"--out: {store.csv_path} holds {_csv_rows(store.csv_path)} runs that the store "
+                f"{store.path} does not know; move one of them away (nothing was changed)"
+            )
         if contents.rows or store.csv_path.exists():
             store.export_csv()  # runs.csv may lag the store (a kill between commit and export)
         scenario, base_overrides, tasks = prepare(req)

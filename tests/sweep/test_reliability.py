@@ -198,3 +198,38 @@ def test_sweep_json_is_written_whole(reference):
     rec = json.loads((out / "sweep.json").read_text())
     assert rec["n"] == 3 and rec["controllers"] == ["pbvs"]
     assert not list(out.glob(".*.tmp"))
+
+
+def test_an_empty_store_file_beside_a_runs_csv_keeps_every_run(tmp_path, reference, capsys):
+    """A 0-byte runs.sqlite (a copy that lost it, a full disk) beside a good runs.csv: the
+    runs.csv is the record (imported on --resume, a new sweep refused); an empty store never
+    rewrites a runs.csv that has runs."""
+    ref_dir, ref = reference
+    out = tmp_path / "emptied"
+    shutil.copytree(ref_dir, out)
+    for p in out.glob("runs.sqlite*"):
+        p.unlink()
+    (out / "runs.sqlite").write_bytes(b"")
+    csv_before = (out / "runs.csv").read_text()
+    with pytest.raises(Exception, match="a sweep exists"):
+        run_sweep(request(out, n=3))
+    assert (out / "runs.csv").read_text() == csv_before
+    run_sweep(request(out, n=3, resume=True))
+    assert "imported 3 runs" in capsys.readouterr().err
+    got = {r["task_id"]: r for r in read_records(out)}
+    assert set(got) == set(ref)
+    for task, r in got.items():  # nothing run again: the rows as the CSV had them
+        assert as_csv_strings(r)["status"] == as_csv_strings(ref[task])["status"]
+        assert Path(r["out_dir"], "log.npz").is_file()
+    # A store that is valid but empty, beside a runs.csv with runs: refused, nothing changed.
+    other = tmp_path / "unknown"
+    shutil.copytree(ref_dir, other)
+    for p in other.glob("runs.sqlite*"):
+        p.unlink()
+    from projservo_drake.sweep.store import SweepStore
+
+    SweepStore(other).count()  # creates the empty store
+    text = (other / "runs.csv").read_text()
+    with pytest.raises(Exception, match="does not know"):
+        run_sweep(request(other, n=3, resume=True))
+    assert (other / "runs.csv").read_text() == text
