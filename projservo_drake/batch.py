@@ -193,6 +193,21 @@ def _controller_of(job: Job):
     return None
 
 
+#: The statuses of a run that ended by itself (simulate: its metrics.json, then its log).
+_FINISHED = frozenset({"converged", "not_converged", "diverged", "stopped_unsafe"})
+
+
+def _finished_record(out: Path):
+    """The metrics.json of a run that finished and wrote its log, else None."""
+    try:
+        recorded = json.loads((out / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(recorded, dict) or recorded.get("status") not in _FINISHED:
+        return None
+    return recorded if (out / "log.npz").is_file() else None
+
+
 def _row(job: Job, returncode, error: str) -> dict:
     """The row of a finished (or failed) job, read from its results folder."""
     label = job.label or Path(job.out_dir).name
@@ -203,6 +218,11 @@ def _row(job: Job, returncode, error: str) -> dict:
             row = json.loads((out / "metrics.json").read_text())
         except (OSError, ValueError) as e:
             error = f"metrics.json unreadable: {e}"
+    if row is None and returncode != 0:
+        # The run finished and recorded itself (metrics.json and its log) before the channel
+        # to it broke (a sweep interrupted while the reply was on its way): that record is
+        # the row, and the folder is left as the run wrote it.
+        row = _finished_record(out)
     if row is None:
         row = _failed_row(job, error or f"exit code {returncode}")
         row.update(_measured_before_failing(out, row))
@@ -323,8 +343,11 @@ class Worker:
             proc.kill()
             proc.wait()
 
-    def _kill(self) -> None:
-        proc, self._proc = self._proc, None
+    def _kill(self, proc=None) -> None:
+        """Kills ``proc`` (default: the worker's process) and forgets it if it is the worker's."""
+        proc = self._proc if proc is None else proc
+        if proc is self._proc:
+            self._proc = None
         if proc is not None:
             proc.kill()
             proc.wait()
@@ -332,23 +355,28 @@ class Worker:
     def run(self, job: Job, *, timeout_s: float | None = None) -> dict:
         """Runs ``job`` in the worker; returns its row (never raises)."""
         out = Path(job.out_dir)
+        # (the process in a local: close() from another thread, a sweep that is being
+        # interrupted, sets self._proc to None while this one waits for the reply)
+        proc = None
         try:
             out.mkdir(parents=True, exist_ok=True)
             if self._proc is None or self._proc.poll() is not None:
                 self._start()
-            self._proc.stdin.write(json.dumps(asdict(job)) + "\n")
-            self._proc.stdin.flush()
-            ready, _, _ = select.select([self._proc.stdout], [], [], timeout_s)
-            line = self._proc.stdout.readline() if ready else None
+            proc = self._proc
+            proc.stdin.write(json.dumps(asdict(job)) + "\n")
+            proc.stdin.flush()
+            ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+            line = proc.stdout.readline() if ready else None
         except Exception as e:  # could not start or talk to the worker
-            self._kill()
+            self._kill(proc)
             return _row(job, None, f"worker: {type(e).__name__}: {e}")
         if line is None:
-            self._kill()
+            self._kill(proc)
             return _row(job, None, f"timeout after {timeout_s} s")
         if not line:
-            code = self._proc.wait()
-            self._proc = None
+            code = proc.wait()
+            if self._proc is proc:
+                self._proc = None
             return _row(job, None, f"the worker process died (exit code {code})")
         reply = json.loads(line)
         if reply["returncode"] != 0:

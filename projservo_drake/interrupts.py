@@ -73,8 +73,9 @@ def as_interruption(e: BaseException, since: int) -> BaseException:
 
 
 @contextmanager
-def deferred_signals(simulator):
-    """For the ``with`` block: SIGINT and SIGTERM handled after the simulator's next step.
+def deferred_signals(simulator=None):
+    """For the ``with`` block: SIGINT and SIGTERM handled after the simulator's next step, or,
+    without a simulator, at the end of the block (a run's results, written whole).
 
     Sets (and afterwards clears) ``simulator``'s monitor; the previous handlers are restored on
     exit, and a signal still pending then is handled at once.
@@ -108,10 +109,12 @@ def deferred_signals(simulator):
     try:
         for s in previous:
             installed[s] = signal.signal(s, record)
-        simulator.set_monitor(monitor)
+        if simulator is not None:
+            simulator.set_monitor(monitor)
         yield
     finally:
-        simulator.clear_monitor()
+        if simulator is not None:
+            simulator.clear_monitor()
         for s, h in installed.items():
             signal.signal(s, h)
         deliver()

@@ -225,12 +225,15 @@ def run_scenario(
     if projective_model is not None:
         metrics["projective_model"] = {"source": model_source, **_model_summary(projective_model)}
     if out is not None:
-        write_json(out / "metrics.json", metrics)
-        save_log(out / "log.npz", log)
-        if projective_model is not None:
-            projective_model.save(out / "projective_model.npz")
-        if failed is not None:
-            atomic_write_bytes(out / "error.txt", _error_text(failed).encode())
+        # Written whole: a signal now is taken once the folder is complete. The log first, so
+        # that a metrics.json with a final status always has its log beside it.
+        with deferred_signals():
+            save_log(out / "log.npz", log)
+            if projective_model is not None:
+                projective_model.save(out / "projective_model.npz")
+            if failed is not None:
+                atomic_write_bytes(out / "error.txt", _error_text(failed).encode())
+            write_json(out / "metrics.json", metrics)
     if view is not None:
         view.draw_run(log, recording=loop.visualizer is not None and html is not None)
     if loop.visualizer is not None and html is not None:

@@ -198,3 +198,26 @@ def test_children_import_from_the_folders_the_parent_imports_from(tmp_path, monk
     assert str(user) in path
     assert not any("site-packages" in p for p in path), path
     assert os.path.dirname(os.__file__) not in path
+
+
+def test_a_run_that_recorded_itself_keeps_its_record_when_its_reply_is_lost(tmp_path):
+    # The channel to the worker broke after the run wrote metrics.json and its log (a sweep
+    # interrupted while the reply was on its way): the record is the row, the folder as it is.
+    import json
+
+    from projservo_drake import batch
+
+    out = tmp_path / "done"
+    out.mkdir()
+    record = {"status": "converged", "converged": True, "time_to_converge_s": 7.88, "error": None}
+    (out / "metrics.json").write_text(json.dumps(record))
+    (out / "log.npz").write_bytes(b"a log")
+    row = batch._row(Job(ROLL180, [], str(out)), None, "worker: AttributeError: ...")
+    assert row["status"] == "converged" and row["error"] is None and row["out_dir"] == str(out)
+    assert json.loads((out / "metrics.json").read_text()) == record
+    assert not (out / "error.txt").exists()
+    # Without its log the run did not finish: an error row, the reason in the folder.
+    (out / "log.npz").unlink()
+    row = batch._row(Job(ROLL180, [], str(out)), None, "the worker process died (exit code -9)")
+    assert row["status"] == "error" and "died" in row["error"]
+    assert "died" in (out / "error.txt").read_text()

@@ -138,3 +138,21 @@ def test_as_interruption_turns_an_error_after_a_signal_into_it():
     assert type(new) is KeyboardInterrupt
     assert interrupts.as_interruption(new, n) is new  # already an interruption
     assert interrupts.as_interruption(e, interrupts.signals_received()) is e
+
+
+def test_a_signal_while_the_results_are_written_is_taken_once_they_are_whole(tmp_path, monkeypatch):
+    from projservo_drake import simulate
+
+    real_save = simulate.save_log
+
+    def save_log_signalled(path, log):
+        signal.raise_signal(signal.SIGINT)  # in the middle of writing the results
+        real_save(path, log)
+
+    monkeypatch.setattr(simulate, "save_log", save_log_signalled)
+    with pytest.raises(KeyboardInterrupt):
+        ps.run_scenario(_short(0.5), out_dir=tmp_path)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] not in ("error", "interrupted") and m["sim_time_s"] > 0  # the run's own
+    assert load_log(tmp_path)["t"][-1] <= m["sim_time_s"] + 1e-9  # its log beside it
+    assert not (tmp_path / "error.txt").exists()
