@@ -126,7 +126,13 @@ def parent_import_path(pythonpath: str = "") -> str:
 
 
 def _last_line(text: str) -> str:
+    """The reason in a run's stderr: its last ``projservo:`` line (the CLI's error, not the
+    debug hint after it), else its last line."""
     lines = [ln.strip() for ln in (text or "").splitlines() if ln.strip()]
+    said = [ln for ln in lines if ln.startswith("projservo:")]
+    if said:
+        return said[-1]
+    lines = [ln for ln in lines if not ln.startswith("(set PROJSERVO_DEBUG")]
     return lines[-1] if lines else ""
 
 

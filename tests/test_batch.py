@@ -221,3 +221,18 @@ def test_a_run_that_recorded_itself_keeps_its_record_when_its_reply_is_lost(tmp_
     row = batch._row(Job(ROLL180, [], str(out)), None, "the worker process died (exit code -9)")
     assert row["status"] == "error" and "died" in row["error"]
     assert "died" in (out / "error.txt").read_text()
+
+
+def test_the_reason_of_a_failed_run_is_its_error_line_not_the_debug_hint():
+    from projservo_drake.batch import _last_line
+
+    err = (
+        "some warning\nprojservo: internal error: OSError: [Errno 28] No space left on device\n"
+        "(set PROJSERVO_DEBUG=1 for the traceback)\n"
+    )
+    assert (
+        _last_line(err) == "projservo: internal error: OSError: [Errno 28] No space left on device"
+    )
+    assert _last_line("Traceback ...\nValueError: x\n") == "ValueError: x"
+    assert _last_line("(set PROJSERVO_DEBUG=1 for the traceback)\n") == ""
+    assert _last_line("") == ""
