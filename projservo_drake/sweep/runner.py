@@ -328,10 +328,17 @@ def _warn(message: str) -> None:
     print(f"projservo: warning: {message}", file=sys.stderr)
 
 
-def _check_resume(req: SweepRequest, out: Path, record: dict) -> int:
-    """The ``n`` of the sweep already in ``out`` (0 if none); UserError if it differs."""
+def _check_resume(req: SweepRequest, out: Path, record: dict, has_runs: bool = False) -> int:
+    """The ``n`` of the sweep already in ``out`` (0 if none); UserError if it differs: its
+    scenario path, tasks, seed, overrides, or the scenario's resolved content (a file edited
+    in place), or when its sweep.json is missing beside runs (nothing to check them by)."""
     path = out / "sweep.json"
     if not path.is_file():
+        if has_runs:
+            raise UserError(
+                f"--resume: {path} is missing, so the sweep's settings cannot be checked against "
+                "this one's; move the folder away or restore the file"
+            )
         return 0
     try:
         old = json.loads(path.read_text())
@@ -342,8 +349,23 @@ def _check_resume(req: SweepRequest, out: Path, record: dict) -> int:
     for k in ("scenario", "family", "seed", "overrides"):
         if old.get(k) != record.get(k):
             raise UserError(f"--resume: {k} differs from the sweep in {out} ({old.get(k)!r} there)")
+    if "scenario_sha256" in old and old["scenario_sha256"] != record.get("scenario_sha256"):
+        raise UserError(
+            f"--resume: the scenario {record.get('scenario')} changed since the sweep in {out} "
+            "started (its resolved content differs); resume with the same file, or use another "
+            "--out"
+        )
     n = old.get("n", 0)
     return n if isinstance(n, int) else 0
+
+
+def _scenario_digest(scenario) -> str:
+    """sha256 of the resolved scenario (every field, the overrides applied), as YAML."""
+    import hashlib
+
+    from projservo_drake.scenario import dump_scenario
+
+    return hashlib.sha256(dump_scenario(scenario).encode()).hexdigest()
 
 
 def _csv_rows(path: Path) -> int:
@@ -365,8 +387,9 @@ def run_sweep(req: SweepRequest) -> dict:
     check_request(req)
     out = Path(req.out).resolve()
     check_output_dir(out, "--out")
-    load_scenario(req.scenario, overrides=list(req.overrides))  # fail at once, create nothing
+    loaded = load_scenario(req.scenario, overrides=list(req.overrides))  # fail at once
     record = _request_record(req)
+    record["scenario_sha256"] = _scenario_digest(loaded)
     client = cluster = None
     if req.dask:
         client = connect_dask(req.dask)  # before any long work: fail at once
@@ -385,7 +408,8 @@ def run_sweep(req: SweepRequest) -> dict:
             _warn(warning)
         if store.count() > 0 and not req.resume:
             raise exists
-        old_n = _check_resume(req, out, record) if req.resume else 0
+        has_runs = store.count() > 0 or _csv_rows(out / CSV_NAME) > 0
+        old_n = _check_resume(req, out, record, has_runs) if req.resume else 0
         if req.resume:
             store.check_integrity()
         if legacy:

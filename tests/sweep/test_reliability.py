@@ -233,3 +233,27 @@ def test_an_empty_store_file_beside_a_runs_csv_keeps_every_run(tmp_path, referen
     with pytest.raises(Exception, match="does not know"):
         run_sweep(request(other, n=3, resume=True))
     assert (other / "runs.csv").read_text() == text
+
+
+def test_resume_refuses_a_scenario_edited_in_place_and_a_folder_without_sweep_json(
+    tmp_path, reference
+):
+    ref_dir, _ = reference
+    # The reference sweep's folder, as if its scenario file had been edited since.
+    out = tmp_path / "edited"
+    shutil.copytree(ref_dir, out)
+    rec = json.loads((out / "sweep.json").read_text())
+    assert len(rec["scenario_sha256"]) == 64
+    rec["scenario_sha256"] = "0" * 64
+    (out / "sweep.json").write_text(json.dumps(rec))
+    with pytest.raises(Exception, match="changed since the sweep"):
+        run_sweep(request(out, n=3, resume=True))
+    # The same content gives the same digest: the untouched folder resumes (nothing to run).
+    run_sweep(request(tmp_path / "fresh", n=1))
+    run_sweep(request(tmp_path / "fresh", n=1, resume=True))
+    # Runs without the sweep.json that says how they were made: refused, nothing changed.
+    (tmp_path / "fresh" / "sweep.json").unlink()
+    before = (tmp_path / "fresh" / "runs.csv").read_text()
+    with pytest.raises(Exception, match="sweep.json is missing"):
+        run_sweep(request(tmp_path / "fresh", n=1, resume=True))
+    assert (tmp_path / "fresh" / "runs.csv").read_text() == before
