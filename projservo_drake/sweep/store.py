@@ -528,6 +528,16 @@ class LeaseInfo:
         return None
 
 
+def _rollback(con) -> None:
+    """ROLLBACK of the open transaction, if SQLite has not ended it already (it does on a full
+    disk: a second error would then hide the first, "database or disk is full")."""
+    if con.in_transaction:
+        try:
+            con.execute("ROLLBACK")
+        except sqlite3.OperationalError:
+            pass
+
+
 class SweepStore:
     """``DIR/runs.sqlite``: the records of a sweep and its lease.
 
@@ -637,7 +647,7 @@ class SweepStore:
             con.execute("INSERT OR REPLACE INTO lease VALUES (1, ?, ?, ?, ?, ?, ?)", me)
             con.execute("COMMIT")
         except BaseException:
-            con.execute("ROLLBACK")
+            _rollback(con)
             raise
         self._token = token
         self.lost = False
@@ -710,7 +720,7 @@ class SweepStore:
             )
             con.execute("COMMIT")
         except BaseException:
-            con.execute("ROLLBACK")
+            _rollback(con)
             raise
         return rec
 
@@ -737,7 +747,7 @@ class SweepStore:
                 )
             con.execute("COMMIT")
         except BaseException:
-            con.execute("ROLLBACK")
+            _rollback(con)
             raise
         return len(rows)
 

@@ -407,3 +407,21 @@ def test_a_sweep_on_a_read_only_folder_can_be_read_and_readers_never_write(store
     finally:
         for p in (ro, *ro.iterdir()):
             p.chmod(0o755)
+
+
+def test_a_rollback_after_sqlite_ended_the_transaction_keeps_the_first_error():
+    # On a full disk SQLite ends the transaction itself; a second ROLLBACK then raised
+    # "cannot rollback - no transaction is active", hiding "database or disk is full".
+    import sqlite3
+
+    from projservo_drake.sweep.store import _rollback
+
+    con = sqlite3.connect(":memory:", isolation_level=None)
+    con.execute("CREATE TABLE t (x)")
+    con.execute("BEGIN")
+    con.execute("INSERT INTO t VALUES (1)")
+    _rollback(con)
+    assert con.execute("SELECT COUNT(*) FROM t").fetchone() == (0,)
+    _rollback(con)  # no transaction: nothing to do, no error
+    with pytest.raises(sqlite3.OperationalError, match="no transaction"):
+        con.execute("ROLLBACK")  # what the store did
