@@ -414,8 +414,22 @@ def compile_now() -> bool:
         return False
     if cache_ready():
         return True
-    # Two processes side by side (the caller waits: about half the wall time on two cores).
-    subprocess.run(_warm_up_command(processes=2), env=_child_env(), check=False)
+    # Two processes side by side (the caller waits: about half the wall time on two cores),
+    # in a process group of their own, ended with the caller's wait: Ctrl-C or SIGTERM here
+    # must not leave the second compiling process behind (it is the first one's child).
+    import os
+    import signal
+
+    proc = subprocess.Popen(_warm_up_command(processes=2), env=_child_env(), start_new_session=True)
+    try:
+        proc.wait()
+    except BaseException:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except OSError:
+            pass
+        proc.wait()
+        raise
     return cache_ready()
 
 

@@ -230,3 +230,51 @@ def test_link_only_is_in_place_once_and_leaves_other_functions_alone():
     assert caller(1.0) == 2.0
     lib = not_ours.overloads[not_ours.signatures[0]].library
     assert type(lib).__name__ != "LinkOnlyLibrary"
+
+
+# --- _jit.compile_now -----------------------------------------------------------------------
+
+
+def test_an_interrupted_compile_leaves_no_compiling_process_behind(tmp_path, monkeypatch):
+    """compile_now's child starts a second compiling process (warm_up(processes=2)); Ctrl-C
+    while the caller waits ends both (a real one was left running at 88 % CPU)."""
+    import os
+    import signal
+    import sys
+    import time
+
+    pidfile = tmp_path / "grandchild.pid"
+    code = (
+        "import subprocess, sys, time\n"
+        "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'])\n"
+        f"open({str(pidfile)!r}, 'w').write(str(p.pid))\n"
+        "time.sleep(60)\n"
+    )
+    monkeypatch.setattr(_jit, "SETTING", "1")
+    monkeypatch.setattr(_jit, "cache_ready", lambda: False)
+    monkeypatch.setattr(_jit, "_warm_up_command", lambda processes=1: [sys.executable, "-c", code])
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGALRM, interrupt)
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 3.0)
+        with pytest.raises(KeyboardInterrupt):
+            _jit.compile_now()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    pid = int(pidfile.read_text())
+    for _ in range(50):  # killed with its group; give the kernel a moment to reap it
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        with open(f"/proc/{pid}/stat") as f:
+            if f.read().split(")")[-1].split()[0] == "Z":  # a zombie: dead, not yet reaped
+                break
+        time.sleep(0.1)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        pytest.fail("the second compiling process was left running")
