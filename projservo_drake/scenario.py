@@ -11,6 +11,7 @@ message starts with the dotted name of the field.
 import dataclasses
 import math
 import re
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -605,6 +606,58 @@ def _check(cond: bool, name: str, message: str) -> None:
         raise ScenarioError(f"{name}: {message}")
 
 
+def _plain(v):
+    """A numpy scalar or array as the Python value or list it holds; anything else as is."""
+    if hasattr(v, "dtype") and hasattr(v, "tolist"):  # np.generic, np.ndarray
+        return v.tolist()
+    return v
+
+
+def _field_problem(v, t) -> str | None:
+    """What is wrong with ``v`` for a field annotated ``t`` (None when it fits)."""
+    if t is bool:
+        return None if isinstance(v, bool) else f"expected true or false, got {v!r}"
+    if t is int:
+        ok = isinstance(v, int) and not isinstance(v, bool)
+        return None if ok else f"expected an integer, got {v!r}"
+    if t is float:
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+        return None if ok else f"expected a number, got {v!r}"
+    if t is str:
+        return None if isinstance(v, str) else f"expected a string, got {v!r}"
+    if typing.get_origin(t) is list:
+        if not isinstance(v, (list, tuple)):
+            return f"expected a list, got {type(v).__name__}"
+        (item,) = typing.get_args(t) or (None,)
+        for k, x in enumerate(v):
+            why = _field_problem(x, item) if item in (bool, int, float, str) else None
+            if why:
+                return f"item {k}: {why}"
+    return None
+
+
+def _check_types(obj, prefix: str = "") -> None:
+    """Each field of the config dataclass ``obj`` has its annotated type (a Scenario changed in
+    Python: ``dataclasses.replace``, attribute assignment); numpy scalars and arrays are
+    replaced by the Python values they hold. ScenarioError naming the field otherwise."""
+    for f in dataclasses.fields(obj):
+        where = prefix + f.name
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(f.type):
+            if not isinstance(v, f.type):
+                raise ScenarioError(f"{where}: expected a section, got {type(v).__name__}")
+            _check_types(v, where + ".")
+            continue
+        plain = _plain(v)
+        if isinstance(plain, list):
+            plain = [_plain(x) for x in plain]
+        if plain is not v:
+            setattr(obj, f.name, plain)
+        why = _field_problem(plain, f.type)
+        if why:
+            raise ScenarioError(f"{where}: {why}")
+
+
 def _finite(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
@@ -654,6 +707,7 @@ def validate(s: Scenario) -> None:
             f"scenario: expected a Scenario (projservo_drake.load_scenario(path)), got "
             f"{type(s).__name__}"
         )
+    _check_types(s)
     for name in ("arm", "tool", "camera_body"):
         uri = getattr(s.models, name)
         try:

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 
 import pytest
 
@@ -172,3 +173,51 @@ def test_gains_of_a_plugin_not_installed_here_do_not_stop_another_law():
     # a misspelled built-in is no plugin: still refused
     with pytest.raises(ScenarioError, match=r"^controller\.gains\.direct_tow"):
         load_scenario(ROLL180, overrides=["controller.gains.direct_tow.rotation=1"])
+
+
+@pytest.mark.parametrize(
+    "section, field, value, says",
+    [
+        ("rig", "width", 640.5, "rig.width: expected an integer"),
+        ("sensor", "latency_frames", 1.5, "sensor.latency_frames: expected an integer"),
+        ("sensor", "seed", True, "sensor.seed: expected an integer"),
+        ("sensor", "seed", 1.5, "sensor.seed: expected an integer"),
+        ("convergence", "stop_when_converged", "no", "convergence.stop_when_converged: expected"),
+        ("rig", "position", "1, 2, 3", "rig.position: expected a list"),
+        ("rig", "position", [1.0, "x", 3.0], "rig.position: item 1: expected a number"),
+        (None, "sensor", None, "sensor: expected a section"),
+    ],
+)
+def test_a_scenario_changed_in_python_is_type_checked(section, field, value, says):
+    import dataclasses
+
+    from projservo_drake.scenario import validate
+
+    s = load_scenario(ROLL180)
+    if section is None:
+        s = dataclasses.replace(s, **{field: value})
+    else:
+        sub = dataclasses.replace(getattr(s, section), **{field: value})
+        s = dataclasses.replace(s, **{section: sub})
+    with pytest.raises(ScenarioError, match="^" + re.escape(says)):
+        validate(s)
+
+
+def test_numpy_values_in_a_scenario_changed_in_python_are_taken_as_python_values():
+    import dataclasses
+
+    import numpy as np
+
+    from projservo_drake.identify import cache_key
+    from projservo_drake.scenario import dump_scenario, validate
+
+    s = load_scenario(ROLL180)
+    rig = dataclasses.replace(s.rig, position=np.array([1.45, 0.1, 0.95]), width=np.int64(640))
+    s = dataclasses.replace(
+        s, rig=rig, sensor=dataclasses.replace(s.sensor, noise_px=np.float32(0.5))
+    )
+    validate(s)
+    assert s.rig.position == [1.45, 0.1, 0.95] and type(s.rig.width) is int
+    assert s.sensor.noise_px == pytest.approx(0.5) and type(s.sensor.noise_px) is float
+    assert cache_key(s) == cache_key(load_scenario(ROLL180, overrides=["sensor.noise_px=0.5"]))
+    assert "width: 640" in dump_scenario(s)
