@@ -291,6 +291,13 @@ def load_class(name, *, field_name: str = "controller.name") -> type:
     """
     target = resolve(name, field_name=field_name)
     cls = _import(target, name, field_name) if isinstance(target, str) else target
+    return check_class(cls, name, field_name=field_name)
+
+
+def check_class(cls, name, *, field_name: str = "controller.name") -> type:
+    """``cls`` if it can be a controller block (as :func:`load_class` checks a named one: a Drake
+    System with a usable constructor, a ControllerBlock that implements ``compute``, finite
+    ``default_gains``); ScenarioError naming ``field_name`` and ``name`` otherwise."""
     if not inspect.isclass(cls):
         raise ScenarioError(f"{field_name}: controller '{name}' is not a class ({cls!r})")
     if not _is_drake_system(cls):

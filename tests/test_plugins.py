@@ -554,3 +554,30 @@ def test_a_class_passed_as_controller_is_what_the_results_folder_records(tmp_pat
         ps.run_scenario(bad, controller=_Still, out_dir=tmp_path / "bad")
     m = json.loads((tmp_path / "bad" / "metrics.json").read_text())
     assert m["status"] == "error" and m["controller"] == "_Still"
+
+
+class _NoCompute(ps.ControllerBlock):
+    pass
+
+
+class _BadGains(ps.ControllerBlock):
+    default_gains = {"k": "fast"}
+
+    def compute(self, obs, goal, q):
+        return np.zeros(6)
+
+
+@pytest.mark.parametrize(
+    "cls, says",
+    [
+        (_NoCompute, "does not implement compute"),
+        (_BadGains, "default_gains must map names to finite numbers"),
+        (dict, "is not a Drake System"),
+    ],
+)
+def test_a_class_passed_in_python_gets_the_checks_of_a_named_law(cls, says, tmp_path):
+    from projservo_drake.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="^controller: .*" + says):
+        ps.run_scenario(_short("duration_s=0.5"), controller=cls, out_dir=tmp_path)
+    assert json.loads((tmp_path / "metrics.json").read_text())["status"] == "error"

@@ -530,6 +530,7 @@ def make_controller(name_or_class, *, setup: ControllerSetup, config, name: str 
     else:
         cls = name_or_class
         label = name or laws.label_of(cls)
+        laws.check_class(cls, label, field_name="controller")  # as a named law is checked
     if not setup.law_name:
         from dataclasses import replace
 
