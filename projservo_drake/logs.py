@@ -188,14 +188,32 @@ def write_json(path, data: dict) -> None:
     atomic_write_bytes(path, (json.dumps(data, indent=2, sort_keys=False) + "\n").encode())
 
 
+def _umask() -> int:
+    """The process's umask: from /proc on Linux, else by setting it and back (there is no
+    getter; that briefly changes it for other threads)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path, data: bytes) -> None:
-    """Writes ``data`` to ``path`` through a temporary file and a rename (never torn)."""
+    """Writes ``data`` to ``path`` through a temporary file and a rename (never torn), with
+    the mode a plain ``open`` gives (0666 less the umask: mkstemp's 0600 would keep a shared
+    results folder's files from the other users)."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
+            os.fchmod(f.fileno(), 0o666 & ~_umask())
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:

@@ -163,3 +163,18 @@ def test_a_failed_run_in_a_reused_folder_leaves_none_of_the_earlier_runs_files(t
     assert not (tmp_path / "projective_model.npz").exists()
     with pytest.raises(FileNotFoundError):
         load_log(tmp_path)
+
+
+def test_results_files_get_the_mode_a_plain_open_gives(tmp_path):
+    import os
+
+    from projservo_drake.logs import atomic_write_bytes
+
+    old = os.umask(0o027)
+    try:
+        atomic_write_bytes(tmp_path / "a.json", b"{}")
+        (tmp_path / "b.json").write_bytes(b"{}")
+    finally:
+        os.umask(old)
+    mode = (tmp_path / "a.json").stat().st_mode & 0o777
+    assert mode == (tmp_path / "b.json").stat().st_mode & 0o777 == 0o640
