@@ -273,6 +273,7 @@ def test_a_plain_leaf_system_gets_the_blocks_hold_latch_and_speed_limit():
     np.testing.assert_allclose(moving / moving[0], np.ones(6), rtol=1e-9)
     assert m["max_joint_speed_rad_s"] <= np.radians(180) + 1e-6
     nan = ps.run_scenario(_short("duration_s=1"), controller=_PlainLaw.make(np.full(6, np.nan)))
+    assert "the controller 'Plain' returned non-finite values" in nan.metrics["error"]
     assert nan.status == "stopped_unsafe"
     assert nan.metrics["controller_status"] == ControllerStatus.NAN_INPUT.name.lower()
     assert nan.metrics["nan_commands"] == 0
@@ -443,6 +444,11 @@ class Nothing(ps.ControllerBlock):
 class NonFinite(ps.ControllerBlock):
     def compute(self, obs, goal, q):
         return np.full(6, np.nan)
+
+
+class Booleans(ps.ControllerBlock):
+    def compute(self, obs, goal, q):
+        return np.ones(6, bool)  # not a velocity (np.asarray(..., float) would make 1 rad/s)
 """
 
 
@@ -453,6 +459,7 @@ class NonFinite(ps.ControllerBlock):
         ("Complex", "complex"),
         ("Nothing", "None"),
         ("NonFinite", "non-finite values"),
+        ("Booleans", "booleans"),
     ],
 )
 def test_a_malformed_command_stops_the_arm_and_says_why(law, says, plugin_dir):

@@ -270,6 +270,13 @@ class ProjectiveArmModel:
                 raise ValueError(
                     f"q_home: shape {a['q_home'].shape} does not match H_hat's {n} joints"
                 )
+            for k in ("P1", "P2"):  # a camera matrix of rank 3 (0, or a copied row, is none)
+                sv = np.linalg.svd(a[k], compute_uv=False)
+                if not sv[2] > 1e-12 * sv[0]:
+                    raise ValueError(f"{k}: not a camera matrix (rank below 3)")
+            scale = np.abs(a["H_hat"]).max()
+            if not scale < 1e12:  # (the identified operators are O(1) to O(1e3))
+                raise ValueError(f"H_hat: entries up to {scale:.3g}, not joint operators")
             M = a["M_home"]
             seen = np.all(np.isfinite(M), axis=0)
             if not np.all(seen | np.all(np.isnan(M), axis=0)) or not seen.any():

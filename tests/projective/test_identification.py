@@ -222,6 +222,25 @@ def test_save_load_round_trip(exact_model, world, tmp_path):
     np.testing.assert_array_equal(loaded.predict_pixels(q)[1], exact_model.predict_pixels(q)[1])
 
 
+@pytest.mark.parametrize(
+    "key, change, says",
+    [
+        ("P1", lambda a: np.zeros_like(a), "P1: not a camera matrix"),
+        ("P2", lambda a: np.vstack([a[:2], a[1:2]]), "P2: not a camera matrix"),
+        ("H_hat", lambda a: a * 1e300, "H_hat: entries up to"),
+    ],
+)
+def test_a_degenerate_model_file_is_refused_when_loaded(exact_model, tmp_path, key, change, says):
+    path = tmp_path / "arm.npz"
+    exact_model.save(path)
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays[key] = change(arrays[key])
+    np.savez(path, **arrays)
+    with pytest.raises(ValueError, match=says):
+        ProjectiveArmModel.load(path)
+
+
 # -- building blocks ---------------------------------------------------------------
 def test_dlt_homography_4d_recovers_displacement(world):
     rng = np.random.default_rng(0)

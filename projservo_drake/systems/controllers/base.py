@@ -267,6 +267,11 @@ class ControllerBlock(LeafSystem):
         out.set_value(y)
 
 
+def _label(system) -> str:
+    """The law a block's message names: the wrapped law's for the guard of a plain System."""
+    return getattr(system, "law_label", None) or system.get_name()
+
+
 def _command(system, context, raw, n: int):
     """The law's result as a finite float (n,) command, or None after one line on stderr saying
     what was wrong (non-finite values, a shape, None, complex values)."""
@@ -278,6 +283,8 @@ def _command(system, context, raw, n: int):
         problem = "None"
     elif np.iscomplexobj(raw):
         problem = "complex values"
+    elif np.asarray(raw).dtype == bool:
+        problem = "booleans"
     else:
         qdot = np.asarray(raw, float)
         if qdot.shape != (n,):
@@ -290,7 +297,7 @@ def _command(system, context, raw, n: int):
         import sys
 
         line = (
-            f"the controller {system.get_name()!r} returned {problem} at "
+            f"the controller {_label(system)!r} returned {problem} at "
             f"t = {context.get_time():.3f} s; the arm is stopped (controller status nan_input)"
         )
         print(f"projservo: {line}", file=sys.stderr)
@@ -322,7 +329,7 @@ def report_law_exception(system, t: float, e: Exception) -> None:
     import traceback
 
     line = (
-        f"the controller {system.get_name()!r} raised {type(e).__name__}: {e} at "
+        f"the controller {_label(system)!r} raised {type(e).__name__}: {e} at "
         f"t = {t:.3f} s; the arm is stopped (controller status internal_error)"
     )
     print(f"projservo: {line}", file=sys.stderr)
@@ -457,6 +464,7 @@ class LeafSystemController(Diagram):
             )
         )
         guard.set_name("command_guard")
+        guard.law_label = label  # its messages name the law, not the guard
         builder.Connect(
             system.GetOutputPort("joint_velocity_command"), guard.GetInputPort("command")
         )
