@@ -297,8 +297,9 @@ def test_stacked_pinv_turns_the_face_away_on_a_detour_then_converges(bench):
     """The paper's law (a): translates off the line, self-occlusion, converges late."""
     rows = bench[1]
     r = rows["stacked_pinv"]
-    # Measured: face turned away from the left camera 1.96-4.48 s (64 samples, min
-    # cosine -0.08), A_c up to 148 mm off its line, converged at 17.6 s.
+    # Measured: face turned away from the left camera (47 samples, min cosine -0.07), A_c up
+    # to 121 mm off its line, converged at 15.7 s (before the dynamic arm's joint-limit fix:
+    # 64 samples, 148 mm, 17.6 s).
     assert r["min_visibility_cosine"] < 0.0
     assert r["occluded_frames"] > 20
     assert r["centre_line_deviation_mm"] > 50.0
@@ -322,11 +323,13 @@ def test_blockwise_pinv_makes_a_huge_excursion(bench):
     tool flies 0.6 m off and through self-occlusion within a second, then comes back."""
     rows = bench[1]
     r = rows["blockwise_pinv"]
-    # Measured: A_c 607 mm off its line (at 0.64 s), min cosine -0.88, joint speeds up
-    # to 583 deg/s (direct_two: 78), converged at 17.5 s.
+    # Measured: A_c 549 mm off its line, min cosine -0.33, joint speeds up to 175 deg/s
+    # (direct_two: 77), converged at 17.5 s. It drives joints 3 and 5 into their limits:
+    # before the dynamic arm's fix (its desired positions wound up past the limits and the
+    # tracking swung the other joints) 607 mm and 583 deg/s.
     assert r["centre_line_deviation_mm"] > 300.0
     assert r["min_visibility_cosine"] < 0.0
-    assert r["max_joint_speed_rad_s"] > 4 * rows["direct_two"]["max_joint_speed_rad_s"]
+    assert r["max_joint_speed_rad_s"] > 2 * rows["direct_two"]["max_joint_speed_rad_s"]
     assert r["status"] == "converged"
 
 
