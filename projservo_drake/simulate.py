@@ -114,7 +114,7 @@ def _compile_kernels_for_later_runs() -> None:
         print(
             "projservo: note: the compiled kernels are not in numba's cache yet; this run uses "
             "the numpy reference (same results, slower control step) while a background process "
-            "compiles them for the next runs (about 35 s; PROJSERVO_JIT=1 compiles in-process)",
+            "compiles them for the next runs (about 15 s; PROJSERVO_JIT=1 compiles in-process)",
             file=sys.stderr,
         )
 
