@@ -11,7 +11,6 @@ message starts with the dotted name of the field.
 import dataclasses
 import math
 import re
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -613,33 +612,11 @@ def _plain(v):
     return v
 
 
-def _field_problem(v, t) -> str | None:
-    """What is wrong with ``v`` for a field annotated ``t`` (None when it fits)."""
-    if t is bool:
-        return None if isinstance(v, bool) else f"expected true or false, got {v!r}"
-    if t is int:
-        ok = isinstance(v, int) and not isinstance(v, bool)
-        return None if ok else f"expected an integer, got {v!r}"
-    if t is float:
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool)
-        return None if ok else f"expected a number, got {v!r}"
-    if t is str:
-        return None if isinstance(v, str) else f"expected a string, got {v!r}"
-    if typing.get_origin(t) is list:
-        if not isinstance(v, (list, tuple)):
-            return f"expected a list, got {type(v).__name__}"
-        (item,) = typing.get_args(t) or (None,)
-        for k, x in enumerate(v):
-            why = _field_problem(x, item) if item in (bool, int, float, str) else None
-            if why:
-                return f"item {k}: {why}"
-    return None
-
-
 def _check_types(obj, prefix: str = "") -> None:
     """Each field of the config dataclass ``obj`` has its annotated type (a Scenario changed in
     Python: ``dataclasses.replace``, attribute assignment); numpy scalars and arrays are
-    replaced by the Python values they hold. ScenarioError naming the field otherwise."""
+    replaced by the Python values they hold, tuples by lists. ScenarioError naming the field
+    otherwise (the messages of a loaded file's type check, :func:`_type_problem`)."""
     for f in dataclasses.fields(obj):
         where = prefix + f.name
         v = getattr(obj, f.name)
@@ -649,13 +626,13 @@ def _check_types(obj, prefix: str = "") -> None:
             _check_types(v, where + ".")
             continue
         plain = _plain(v)
-        if isinstance(plain, list):
+        if isinstance(plain, (list, tuple)):
             plain = [_plain(x) for x in plain]
         if plain is not v:
             setattr(obj, f.name, plain)
-        why = _field_problem(plain, f.type)
-        if why:
-            raise ScenarioError(f"{where}: {why}")
+        found = _type_problem(f.type, plain, where)
+        if found:
+            raise ScenarioError(f"{found[0]}: {found[1]}")
 
 
 def _finite(x) -> bool:

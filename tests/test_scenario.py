@@ -184,7 +184,7 @@ def test_gains_of_a_plugin_not_installed_here_do_not_stop_another_law():
         ("sensor", "seed", 1.5, "sensor.seed: expected an integer"),
         ("convergence", "stop_when_converged", "no", "convergence.stop_when_converged: expected"),
         ("rig", "position", "1, 2, 3", "rig.position: expected a list"),
-        ("rig", "position", [1.0, "x", 3.0], "rig.position: item 1: expected a number"),
+        ("rig", "position", [1.0, "x", 3.0], "rig.position: expected a list of numbers, item 1"),
         (None, "sensor", None, "sensor: expected a section"),
     ],
 )
