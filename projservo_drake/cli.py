@@ -16,7 +16,7 @@ import os
 import sys
 from pathlib import Path
 
-from projservo_drake.errors import UserError
+from projservo_drake.errors import UserError, drake_failure
 from projservo_drake.interrupts import (
     Terminated,
     as_interruption,
@@ -563,14 +563,6 @@ def _check_arguments(args) -> None:
                 raise UserError(f"--duration: also given as --set {item}; give the duration once")
 
 
-def _drake_failure(code) -> str:
-    """The useful part of a pydrake assertion ("Failure at .../file.h:72 in F(): ...")."""
-    text = str(code).strip().splitlines()[0] if str(code).strip() else "no message"
-    if text.startswith("Failure at ") and " in " in text:
-        text = text.split(" in ", 1)[1]
-    return text
-
-
 def _one_line(text) -> str:
     """``text`` on one line: newlines and other control characters escaped."""
     return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in str(text))
@@ -603,7 +595,7 @@ def _main(argv=None) -> int:
             raise
         print(
             "projservo: error: scenario: Drake refused a value: "
-            + _one_line(_drake_failure(e.code)),
+            + _one_line(drake_failure(e.code)),
             file=sys.stderr,
         )
         return 2

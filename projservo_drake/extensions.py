@@ -14,7 +14,7 @@ No Drake import here (the callbacks receive Drake's builder; this module only fi
 
 import inspect
 
-from projservo_drake.errors import ScenarioError
+from projservo_drake.errors import ScenarioError, drake_failure
 
 
 def load_extension(path, where: str):
@@ -74,9 +74,8 @@ def call_extension(f, builder, loop, where: str, label: str) -> None:
     except SystemExit as e:
         if not isinstance(e.code, str):  # the callback's own sys.exit(n): as it asked
             raise
-        text = [ln for ln in e.code.splitlines() if ln.strip()] or ["no message"]
-        first = text[0].split(" in ", 1)[1] if text[0].startswith("Failure at ") else text[0]
-        raise ScenarioError(f"{where}: {label}: Drake refused it: {first}") from None
+        why = drake_failure(e.code)
+        raise ScenarioError(f"{where}: {label}: Drake refused it: {why}") from None
     except Exception as e:  # noqa: BLE001  (the user's callback: one line, not a traceback)
         if os.environ.get("PROJSERVO_DEBUG"):
             traceback.print_exception(e, file=sys.stderr)
