@@ -82,14 +82,12 @@ def _law_names(scenario: Scenario, controller) -> tuple:
     if controller is None:
         return scenario.controller.name, scenario
     if isinstance(controller, str):
-        name = controller
+        label = name = controller
     elif isinstance(controller, type):
-        name = laws.scenario_name_of(controller)
-        label = laws.label_of(controller)
-        return label, replace(scenario, controller=replace(scenario.controller, name=name))
+        label, name = laws.label_of(controller), laws.scenario_name_of(controller)
     else:  # a factory: nothing in the scenario names it
         return getattr(controller, "__qualname__", type(controller).__name__), scenario
-    return name, replace(scenario, controller=replace(scenario.controller, name=name))
+    return label, replace(scenario, controller=replace(scenario.controller, name=name))
 
 
 def _law_class(scenario: Scenario, controller):

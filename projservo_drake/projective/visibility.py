@@ -206,7 +206,7 @@ def _checked_margin(margin) -> float:
     try:
         m = float(margin)
     except (TypeError, ValueError):
-        raise ProjectiveError(f"margin: expected a number in [0, 1), got {margin!r}") from None
+        raise ProjectiveError(f"margin: expected a finite number >= 0, got {margin!r}") from None
     if not (0.0 <= m < math.inf):
         raise ProjectiveError(f"margin: must be a finite number >= 0 (in [0, 1)), got {margin!r}")
     return m

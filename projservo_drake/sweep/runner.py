@@ -422,9 +422,10 @@ def run_sweep(req: SweepRequest) -> dict:
         contents = store.read()
         if contents.invalid:
             _warn(contents.warning())
-        if not contents.rows and not contents.invalid and _csv_rows(store.csv_path):
+        unknown = 0 if contents.rows or contents.invalid else _csv_rows(store.csv_path)
+        if unknown:
             raise UserError(
-                f"--out: {store.csv_path} holds {_csv_rows(store.csv_path)} runs that the store "
+                f"--out: {store.csv_path} holds {unknown} runs that the store "
                 f"{store.path} does not know; move one of them away (nothing was changed)"
             )
         if contents.rows or store.csv_path.exists():
